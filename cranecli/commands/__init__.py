@@ -1,0 +1,1 @@
+"""Thin Typer commands: parse options, call into world/ learn/ evaluation/, print with rich."""

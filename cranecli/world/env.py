@@ -1,0 +1,283 @@
+"""`crane/TowerCrane-v0`: the Gymnasium goal environment over the pybullet site.
+
+Observation (a Dict, the GoalEnv convention, HER-ready):
+  observation   float32 (2048 + 6,): the 16 x 128 lidar scan normalised to [0, 1] (row-major),
+                then the joints normalised to [0, 1], then the previous step's signed motion of each
+                operation in units of its max step (it carries the previous operation and its sign,
+                which the switch and reversal penalties depend on: without it the state is not Markov).
+  achieved_goal float32 (3,): the load's joints (theta rad, r m, h m).
+  desired_goal  float32 (3,): the goal's joints.
+Goals are in joint space so HER can relabel with any visited position; the networks see the goal
+relative to the load (see learn/). Success is judged in metres (RewardConfig.goal_tolerance).
+
+Action modes over one simulator:
+  hybrid      Tuple(Discrete(3), Box(-1, 1, (3,))): operation k and the three speeds; only x[k] moves,
+              at least speed_floor of its max step (sign kept).
+  continuous  Box(-1, 1, (3,)): all three operations move at once.
+  discrete    Discrete(10): Guo et al.'s +-1 deg slew, +-1 m trolley, +-1 m hoist and the four
+              trolley+slew combinations.
+A collision ends the episode as `terminated`; reaching the goal too; the step limit is `truncated`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import reward as R
+from .config import EnvConfig, WorldGenConfig
+from .kinematics import joints_to_cartesian
+from .model import Task, World
+from .scene import Scene
+
+ACTION_MODES = ("hybrid", "continuous", "discrete")
+OPERATIONS = ("slew", "trolley", "hoist")
+# Guo et al.'s 10 actions as multiples of the discrete step (slew, trolley, hoist).
+DISCRETE_ACTIONS = np.array([
+    [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
+    [1, 1, 0], [1, -1, 0], [-1, 1, 0], [-1, -1, 0],
+], dtype=np.float64)
+
+
+class TowerCraneEnv(gym.Env):
+    """A tower crane carrying a load from a start to a goal through a site it sees only by lidar.
+
+    Build it from a world set (`world_set`: a path written by `crane gen-worlds`, or a loaded
+    WorldSet), or from explicit `worlds` and `tasks`; with neither, one world is generated from
+    `world_seed`. Each reset picks a world with the env's generator; `task_mode="sample"` draws a
+    fresh task in it (training), `"set"` takes one of the set's tasks (evaluation). `reset(options=)`
+    may fix `world_id`, `task_id`, a `task` (Task) and the dynamic obstacles' `phases`.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, world_set: Any = None, worlds: Sequence[World] | None = None,
+                 tasks: Sequence[Task] | None = None, action_mode: str = "hybrid",
+                 config: EnvConfig | None = None, task_mode: str = "sample",
+                 gen_config: WorldGenConfig | None = None, world_seed: int = 0):
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, not {action_mode!r}")
+        if task_mode not in ("sample", "set"):
+            raise ValueError("task_mode must be 'sample' or 'set'")
+        self.cfg = config or EnvConfig()
+        self.crane = self.cfg.crane
+        self.action_mode = action_mode
+        self.task_mode = task_mode
+        self.gen_cfg = gen_config or WorldGenConfig()
+        self.worlds, self.tasks = self._resolve_worlds(world_set, worlds, tasks, world_seed)
+        self._world_index = {w.world_id: i for i, w in enumerate(self.worlds)}
+        self._scenes: dict[int, Scene] = {}
+        self._sweeps: dict[int, Any] = {}
+
+        lid = self.cfg.lidar
+        self.n_lidar = lid.rows * lid.columns
+        low = np.array(self.crane.low, dtype=np.float32)
+        high = np.array(self.crane.high, dtype=np.float32)
+        self.observation_space = spaces.Dict({
+            "observation": spaces.Box(-1.0, 1.0, (self.n_lidar + 6,), dtype=np.float32),
+            "achieved_goal": spaces.Box(low, high, dtype=np.float32),
+            "desired_goal": spaces.Box(low, high, dtype=np.float32),
+        })
+        if action_mode == "hybrid":
+            self.action_space = spaces.Tuple((spaces.Discrete(3),
+                                              spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)))
+        elif action_mode == "continuous":
+            self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        else:
+            self.action_space = spaces.Discrete(len(DISCRETE_ACTIONS))
+        self._max_step = np.asarray(self.crane.max_step)
+        self._low, self._high = np.asarray(self.crane.low), np.asarray(self.crane.high)
+        self.scene: Scene | None = None
+        self.world: World | None = None
+        self.task: Task | None = None
+
+    # ----------------------------------------------------------------- construction
+    def _resolve_worlds(self, world_set, worlds, tasks, world_seed):
+        if world_set is not None:
+            from .storage import load_set  # local: storage pulls in pyarrow
+            ws = load_set(world_set) if isinstance(world_set, (str, Path)) else world_set
+            return list(ws.worlds), list(ws.tasks)
+        if worlds is not None:
+            return list(worlds), list(tasks or [])
+        from .generate import generate_world
+        return [generate_world(0, np.random.default_rng(world_seed), self.gen_cfg)], []
+
+    def _scene_for(self, world: World) -> Scene:
+        if world.world_id not in self._scenes:
+            self._scenes[world.world_id] = Scene(world, self.cfg)
+        return self._scenes[world.world_id]
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        opts = options or {}
+        rng = self.np_random
+        if "world_id" in opts:
+            if opts["world_id"] not in self._world_index:
+                raise ValueError(f"no world {opts['world_id']} in this set")
+            world = self.worlds[self._world_index[opts["world_id"]]]
+        elif isinstance(opts.get("task"), Task):
+            world = self.worlds[self._world_index[opts["task"].world_id]]
+        else:
+            world = self.worlds[int(rng.integers(len(self.worlds)))]
+        self.task = self._pick_task(world, opts, rng)
+        self.scene = self._scene_for(world)
+        if "phases" in opts:
+            self.scene.set_world_phases(np.asarray(opts["phases"], dtype=np.float64))
+        elif self.cfg.randomize_phase:
+            self.scene.set_world_phases(rng.uniform(0.0, 1.0, world.n_obstacles))
+        self.world = self.scene.world
+        self.t = 0
+        self.joints = np.asarray(self.task.start, dtype=np.float64).copy()
+        self.goal = np.asarray(self.task.goal, dtype=np.float64).copy()
+        self.prev_motion = np.zeros(3)
+        self.prev_ops = np.zeros(3, dtype=bool)
+        self.prev_signs = np.zeros(3)
+        self.scene.set_step(0)
+        self.scene.set_load(self.joints)
+        self.clearance = self.scene.clearance()
+        obs = self._observation()
+        info = {"is_success": False, "outcome": "running", "clearance": self.clearance,
+                "world_id": world.world_id, "task_id": self.task.task_id}
+        return obs, info
+
+    def _pick_task(self, world: World, opts: dict, rng: np.random.Generator) -> Task:
+        if isinstance(opts.get("task"), Task):
+            return opts["task"]
+        own = [t for t in self.tasks if t.world_id == world.world_id]
+        if "task_id" in opts:
+            match = [t for t in own if t.task_id == opts["task_id"]]
+            if not match:
+                raise ValueError(f"no task {opts['task_id']} in world {world.world_id}")
+            return match[0]
+        if self.task_mode == "set" and own:
+            return own[int(rng.integers(len(own)))]
+        from .generate import sample_task, world_sweep
+        if world.world_id not in self._sweeps:  # the swept boxes depend only on the world
+            self._sweeps[world.world_id] = world_sweep(world)
+        return sample_task(world, rng, self.gen_cfg, self.crane, task_id=-1,
+                           sweep=self._sweeps[world.world_id])
+
+    def step(self, action):
+        if self.scene is None:
+            raise RuntimeError("call reset() before step()")
+        delta_cmd, ops, signs, op = self._command(action)
+        new = np.clip(self.joints + delta_cmd, self._low, self._high)
+        moved = new - self.joints
+        prev_ag = self.joints.copy()
+        energy = float(abs(moved[0]) * 0.5 * (self.joints[1] + new[1]) + abs(moved[1]) + abs(moved[2]))
+        switched = bool(self.t > 0 and self.prev_ops.any() and not np.array_equal(ops, self.prev_ops))
+        reversed_ = bool(np.any(ops & self.prev_ops & (signs * self.prev_signs < 0)))
+        stalled = bool(np.all(np.abs(moved) < 1e-9))
+        self.joints = new
+        self.t += 1
+        self.scene.set_step(self.t)
+        self.scene.set_load(self.joints)
+        self.clearance = self.scene.clearance()
+        collision = self.clearance < self.cfg.safety_distance
+        cost = float(R.shaping_cost(energy, switched, reversed_, stalled, self.cfg.reward))
+        self.prev_motion = moved / self._max_step
+        self.prev_ops, self.prev_signs = ops, signs
+
+        ag, g = self.joints.astype(np.float32), self.goal.astype(np.float32)
+        success = bool(R.is_success(self.joints, self.goal, self.cfg.reward)) and not collision
+        info = {
+            "prev_achieved_goal": prev_ag.astype(np.float32),
+            "collision": bool(collision),
+            "shaping_cost": cost,
+            "is_success": success,
+            "clearance": float(self.clearance),
+            "energy": energy,
+            "switched": switched,
+            "reversed": reversed_,
+            "operation": op,
+            "steps": self.t,
+        }
+        rew = float(self.compute_reward(ag, g, info))
+        terminated = bool(self.compute_terminated(ag, g, info))
+        truncated = bool(self.compute_truncated(ag, g, info))
+        info["outcome"] = ("collision" if collision else "reached" if success
+                           else "timeout" if truncated else "running")
+        return self._observation(), rew, terminated, truncated, info
+
+    def _command(self, action):
+        """Joint deltas asked for, which operations move, their signs, and the hybrid op index."""
+        ops = np.zeros(3, dtype=bool)
+        if self.action_mode == "hybrid":
+            k, x = int(action[0]), np.clip(np.asarray(action[1], dtype=np.float64), -1.0, 1.0)
+            sign = 1.0 if x[k] >= 0 else -1.0
+            speed = sign * max(abs(x[k]), self.cfg.speed_floor)
+            delta = np.zeros(3)
+            delta[k] = speed * self._max_step[k]
+            ops[k] = True
+            signs = np.zeros(3)
+            signs[k] = sign
+            return delta, ops, signs, k
+        if self.action_mode == "continuous":
+            x = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+            ops = np.abs(x) > self.cfg.moving_threshold
+            return x * self._max_step, ops, np.sign(x) * ops, -1
+        unit = DISCRETE_ACTIONS[int(action)]
+        return unit * np.asarray(self.crane.discrete_step), unit != 0, unit, int(action)
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        scan = self.scene.scan(self.joints, self.np_random if self.cfg.lidar.noise_std > 0 else None)
+        norm_joints = (self.joints - self._low) / (self._high - self._low)
+        vec = np.concatenate([scan.ravel() / self.cfg.lidar.max_range, norm_joints,
+                              np.clip(self.prev_motion, -1.0, 1.0)]).astype(np.float32)
+        return {"observation": vec, "achieved_goal": self.joints.astype(np.float32),
+                "desired_goal": self.goal.astype(np.float32)}
+
+    # ----------------------------------------------------------------- goal-env API (vectorised)
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """Reward for one step or a batch; `info` is one dict, a dict of arrays, or a list of dicts."""
+        prev, coll, cost = _info_fields(info, ("prev_achieved_goal", "collision", "shaping_cost"),
+                                        np.asarray(achieved_goal))
+        out = R.reward(np.asarray(achieved_goal, dtype=np.float64), np.asarray(desired_goal, dtype=np.float64),
+                       np.asarray(prev, dtype=np.float64), coll, cost, self.cfg.reward, self.crane)
+        return out
+
+    def compute_terminated(self, achieved_goal, desired_goal, info) -> np.ndarray | bool:
+        (coll,) = _info_fields(info, ("collision",), np.asarray(achieved_goal))
+        return np.asarray(coll, dtype=bool) | R.is_success(achieved_goal, desired_goal, self.cfg.reward)
+
+    def compute_truncated(self, achieved_goal, desired_goal, info) -> np.ndarray | bool:
+        (steps,) = _info_fields(info, ("steps",), np.asarray(achieved_goal))
+        done = self.compute_terminated(achieved_goal, desired_goal, info)
+        return (np.asarray(steps) >= self.cfg.max_steps) & ~done
+
+    # ----------------------------------------------------------------- helpers
+    def load_position(self) -> np.ndarray:
+        return joints_to_cartesian(self.joints)
+
+    def close(self):
+        for s in self._scenes.values():
+            s.close()
+        self._scenes.clear()
+        self.scene = None
+
+
+_INFO_DEFAULTS = {"collision": False, "shaping_cost": 0.0, "steps": 0}
+
+
+def _info_fields(info, keys, achieved):
+    """Pull fields out of one info dict, a dict of arrays, or a sequence of dicts (SB3's HER).
+
+    A missing field (a reset's info, or a library that stores other dicts) counts as a step that
+    changed nothing: no collision, no cost, no progress (previous position = achieved position).
+    """
+    def one(d: dict, k: str, i: int | None):
+        if k in d:
+            return d[k]
+        if k == "prev_achieved_goal":
+            return achieved if i is None else achieved[i]
+        return _INFO_DEFAULTS[k]
+
+    if isinstance(info, dict):
+        return tuple(np.asarray(one(info, k, None)) for k in keys)
+    info = list(info)
+    return tuple(np.asarray([one(d, k, i) for i, d in enumerate(info)]) for k in keys)

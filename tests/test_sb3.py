@@ -1,0 +1,34 @@
+"""Other RL libraries train on the env unmodified: Stable-Baselines3 TD3 + HER and DQN."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+sb3 = pytest.importorskip("stable_baselines3")
+from stable_baselines3 import DQN, TD3, HerReplayBuffer  # noqa: E402
+
+from cranecli.world.env import TowerCraneEnv  # noqa: E402
+
+
+def test_sb3_td3_with_her_on_continuous(tiny_set):
+    env = TowerCraneEnv(world_set=tiny_set / "train", action_mode="continuous")
+    model = TD3("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+                learning_starts=100, batch_size=32, buffer_size=2000, train_freq=1, gradient_steps=1,
+                policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    model.learn(total_timesteps=300)
+    assert model.num_timesteps == 300
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action.astype(np.float32))
+    env.close()
+
+
+def test_sb3_dqn_on_discrete(tiny_set):
+    env = TowerCraneEnv(world_set=tiny_set / "train", action_mode="discrete")
+    model = DQN("MultiInputPolicy", env, learning_starts=100, batch_size=32, buffer_size=2000,
+                policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    model.learn(total_timesteps=300)
+    assert model.num_timesteps == 300
+    env.close()
