@@ -129,9 +129,15 @@ def to_dict(obj: Any) -> Any:
     """A JSON-ready dict of a (nested) config dataclass."""
     if is_dataclass(obj):
         return {k: to_dict(v) for k, v in asdict(obj).items()}
-    if isinstance(obj, tuple):
-        return list(obj)
+    if isinstance(obj, (tuple, list)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def _tuplify(value: Any) -> Any:
+    return tuple(_tuplify(v) for v in value) if isinstance(value, (list, tuple)) else value
 
 
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
@@ -146,7 +152,7 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
         if is_dataclass(default):
             kwargs[key] = from_dict(type(default), value)
         elif isinstance(default, tuple):
-            kwargs[key] = tuple(value)
+            kwargs[key] = _tuplify(value)
         else:
             kwargs[key] = value
     return cls(**kwargs)

@@ -1,0 +1,1 @@
+"""Evaluation (the paper's Monte Carlo protocol) and reporting (Table 1 and its figures)."""

@@ -1,0 +1,542 @@
+"""Run the protocol's trials with a planner: the episode loop, its metrics, workers and backends.
+
+The core takes a planner *factory* (a picklable callable returning a Planner) rather than a planner,
+so every worker process builds its own planner next to its own env (one pybullet client per
+process) and nothing stateful crosses a process boundary. A trial's outcome depends only on the
+trial (protocol.py) and the planner, so results are put back in protocol order and the artifacts
+are the same whatever the worker count or backend; only the timing columns differ.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .. import __version__
+from ..artifacts import atomic_dir, sha256_file
+from ..errors import CraneError
+from ..world.config import EnvConfig, from_dict, to_dict
+from ..world.kinematics import joints_to_cartesian
+from .planner import Planner
+from .protocol import REPEATS, Trial
+
+PlannerFactory = Callable[[], Planner]
+BACKENDS = ("local", "ray")
+TIMING_COLUMNS = ("decision_ms_mean", "decision_ms_p99", "planning_ms")
+TRIALS_FILE, PATHS_FILE, SUMMARY_FILE = "trials.parquet", "paths.parquet", "summary.json"
+POLICY_FILE, POLICY_CONFIG = "policy.safetensors", "config.json"
+OUTCOMES = ("reached", "collision", "timeout")
+
+_KEY_FIELDS = [("trial", pa.int32()), ("world_id", pa.int32()), ("task_id", pa.int32()),
+               ("repeat", pa.int32())]
+TRIALS_SCHEMA = pa.schema(_KEY_FIELDS + [
+    ("env_seed", pa.int64()), ("outcome", pa.string()), ("success", pa.bool_()),
+    ("steps", pa.int32()), ("path_length", pa.float64()), ("switches", pa.int32()),
+    ("energy", pa.float64()), ("min_clearance", pa.float64()), ("goal_error", pa.float64()),
+    ("decision_ms_mean", pa.float64()), ("decision_ms_p99", pa.float64()),
+    ("planning_ms", pa.float64()),
+])
+PATHS_SCHEMA = pa.schema(_KEY_FIELDS + [
+    ("step", pa.int32()), ("theta", pa.float64()), ("r", pa.float64()), ("h", pa.float64()),
+    ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()), ("operation", pa.int32()),
+    ("speed_slew", pa.float64()), ("speed_trolley", pa.float64()), ("speed_hoist", pa.float64()),
+    ("clearance", pa.float64()),
+])
+SPEED_COLUMNS = ("speed_slew", "speed_trolley", "speed_hoist")
+
+
+# --------------------------------------------------------------------------- planners
+
+
+def load_learned_policy(run_dir: str | Path) -> Planner:
+    """The trained policy of a run, via `cranecli.learn.policy.load_policy`, or a CraneError."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir() or not (run_dir / POLICY_FILE).is_file():
+        raise CraneError(f"no policy at {run_dir}: run `crane train --run {run_dir}` first")
+    try:
+        from ..learn.policy import load_policy
+    except ImportError as e:
+        raise CraneError(f"cannot load the policy at {run_dir}: this crane has no learner "
+                         f"(cranecli.learn.policy: {e}); reinstall crane with `pip install -e .`") from None
+    return load_policy(run_dir)
+
+
+@dataclass(frozen=True)
+class PolicyFactory:
+    """Picklable factory of a run's learned policy: each worker loads its own copy."""
+
+    run_dir: str
+
+    def __call__(self) -> Planner:
+        return load_learned_policy(self.run_dir)
+
+
+def config_digest(config: Any) -> str:
+    """Short sha256 of a planner's config as canonical JSON: two evals of one policy share it."""
+    text = json.dumps(config, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def eval_env_config(planner: Planner, lidar_noise: float) -> EnvConfig:
+    """The env the planner is evaluated in: the one it was trained for, with the protocol's noise.
+
+    A planner may carry `env_config` (an EnvConfig or its `to_dict` form) or a `config["env"]`
+    section; else the default EnvConfig is used. The lidar noise is the protocol's, not the
+    policy's, so every compared method sees the same sensor.
+    """
+    cfg = _planner_env_config(planner)
+    return replace(cfg, lidar=replace(cfg.lidar, noise_std=float(lidar_noise)))
+
+
+def _planner_env_config(planner: Planner) -> EnvConfig:
+    cand = getattr(planner, "env_config", None)
+    if cand is None:
+        conf = getattr(planner, "config", None)
+        cand = conf.get("env") if isinstance(conf, dict) else None
+    if isinstance(cand, EnvConfig):
+        return cand
+    if isinstance(cand, dict):
+        try:
+            return from_dict(EnvConfig, cand)
+        except (TypeError, ValueError) as e:
+            raise CraneError(f"the env settings of planner {planner.name!r} are not readable ({e}): "
+                             "retrain it with this crane version") from None
+    return EnvConfig()
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+@dataclass
+class TrialResult:
+    """One trial's row of trials.parquet and its steps for paths.parquet."""
+
+    trial: Trial
+    row: dict[str, Any]
+    path: dict[str, np.ndarray] = field(repr=False)
+
+
+def run_episode(env: Any, planner: Planner, trial: Trial) -> TrialResult:
+    """Reset the env into the trial's situation, let the planner drive it to the end, score it."""
+    obs, info = env.reset(seed=trial.env_seed, options=trial.reset_options())
+    t0 = time.perf_counter_ns()
+    planner.reset(env, obs)
+    reset_ns = time.perf_counter_ns() - t0
+    joints, clear, ops = [env.joints.copy()], [float(info["clearance"])], [-1]
+    decide_ns, switches, energy = [], 0, 0.0
+    outcome = "running"
+    while outcome == "running":
+        t0 = time.perf_counter_ns()
+        action = planner.act(obs)
+        decide_ns.append(time.perf_counter_ns() - t0)
+        obs, _, terminated, truncated, info = env.step(action)
+        joints.append(env.joints.copy())
+        clear.append(float(info["clearance"]))
+        ops.append(int(info["operation"]))
+        switches += bool(info["switched"])
+        energy += float(info["energy"])
+        outcome = info["outcome"]
+        if (terminated or truncated) and outcome == "running":  # defensive: the env always names it
+            outcome = "timeout"
+    return _score(env, trial, np.array(joints), np.array(clear), np.array(ops), outcome,
+                  switches, energy, np.array(decide_ns, dtype=np.float64) / 1e6, reset_ns / 1e6)
+
+
+def _score(env: Any, trial: Trial, joints: np.ndarray, clear: np.ndarray, ops: np.ndarray,
+           outcome: str, switches: int, energy: float, decide_ms: np.ndarray,
+           reset_ms: float) -> TrialResult:
+    xyz = joints_to_cartesian(joints)
+    goal_xyz = joints_to_cartesian(np.asarray(env.goal, dtype=np.float64))
+    steps = len(joints) - 1
+    row = {
+        "trial": trial.index, "world_id": trial.world_id, "task_id": trial.task_id,
+        "repeat": trial.repeat, "env_seed": trial.env_seed,
+        "outcome": outcome, "success": outcome == "reached", "steps": steps,
+        "path_length": float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum()),
+        "switches": int(switches), "energy": float(energy),
+        "min_clearance": float(clear.min()),
+        "goal_error": float(np.linalg.norm(xyz[-1] - goal_xyz)),
+        "decision_ms_mean": float(decide_ms.mean()) if steps else math.nan,
+        "decision_ms_p99": float(np.percentile(decide_ms, 99)) if steps else math.nan,
+        # All the compute the planner spent on the trial: the grid planner plans in reset(),
+        # a learned policy decides in act(); both are counted.
+        "planning_ms": float(reset_ms + decide_ms.sum()),
+    }
+    speeds = np.zeros_like(joints)
+    speeds[1:] = np.diff(joints, axis=0) / np.asarray(env.crane.max_step)
+    path = {"step": np.arange(steps + 1), "theta": joints[:, 0], "r": joints[:, 1],
+            "h": joints[:, 2], "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "operation": ops,
+            "clearance": clear}
+    path.update({name: speeds[:, i] for i, name in enumerate(SPEED_COLUMNS)})
+    return TrialResult(trial, row, path)
+
+
+# --------------------------------------------------------------------------- workers
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    """Everything a worker needs to run trials: picklable, small, and the same for every worker."""
+
+    factory: PlannerFactory
+    worlds: str  # path of the world set
+    lidar_noise: float = 0.0
+
+
+class TrialRunner:
+    """One planner and one env (one pybullet client): what each worker process holds."""
+
+    def __init__(self, job: EvalJob, planner: Planner | None = None):
+        from ..world.env import TowerCraneEnv
+        from ..world.storage import load_set
+
+        self.planner = planner if planner is not None else job.factory()
+        cfg = eval_env_config(self.planner, job.lidar_noise)
+        self.env = TowerCraneEnv(world_set=load_set(job.worlds), action_mode=self.planner.action_mode,
+                                 config=cfg, task_mode="set")
+
+    def run(self, trial: Trial) -> TrialResult:
+        return run_episode(self.env, self.planner, trial)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _limit_threads() -> None:
+    """One core per worker: parallelism is across episodes, and torch's pool would oversubscribe."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = "1"
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+@contextmanager
+def _single_threaded() -> Iterator[None]:
+    """In-process runs use one torch thread too, so results do not depend on the worker count."""
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else None
+    if torch is not None:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if torch is not None and before is not None:
+            torch.set_num_threads(before)
+
+
+_WORKER: TrialRunner | None = None
+
+
+def _init_worker(job: EvalJob) -> None:
+    global _WORKER
+    _limit_threads()
+    _WORKER = TrialRunner(job)
+    _limit_threads()  # the planner may have imported torch
+
+
+def _run_in_worker(trial: Trial) -> TrialResult:
+    assert _WORKER is not None, "worker not initialised"
+    return _WORKER.run(trial)
+
+
+OnResult = Callable[[TrialResult], None]
+
+
+def run_trials(job: EvalJob, trials: Sequence[Trial], workers: int = 1, backend: str = "local",
+               address: str | None = None, on_result: OnResult | None = None,
+               planner: Planner | None = None) -> list[TrialResult]:
+    """Run trials and return their results in the order given, whatever finishes first.
+
+    workers=1 on the local backend runs in this process (reusing `planner` if given); more workers
+    are spawned processes; the Ray backend runs one actor per worker.
+    """
+    if backend not in BACKENDS:
+        raise CraneError(f"--backend must be one of {', '.join(BACKENDS)} (got {backend!r})")
+    if workers < 1:
+        raise CraneError(f"--workers must be at least 1 (got {workers})")
+    on_result = on_result or (lambda _r: None)
+    if not trials:
+        return []
+    if backend == "ray":
+        results = _run_ray(job, trials, workers, address, on_result)
+    elif workers == 1:
+        results = _run_inline(job, trials, on_result, planner)
+    else:
+        results = _run_pool(job, trials, min(workers, len(trials)), on_result)
+    order = {t.index: i for i, t in enumerate(trials)}
+    return sorted(results, key=lambda r: order[r.trial.index])
+
+
+def _run_inline(job: EvalJob, trials: Sequence[Trial], on_result: OnResult,
+                planner: Planner | None) -> list[TrialResult]:
+    with _single_threaded():
+        runner = TrialRunner(job, planner)
+        try:
+            out = []
+            for t in trials:
+                out.append(runner.run(t))
+                on_result(out[-1])
+            return out
+        finally:
+            runner.close()
+
+
+def _run_pool(job: EvalJob, trials: Sequence[Trial], workers: int,
+              on_result: OnResult) -> list[TrialResult]:
+    """A spawned process pool: spawn, not fork, because a forked torch or pybullet is not safe."""
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(job,))
+    out: list[TrialResult] = []
+    try:
+        pending = {pool.submit(_run_in_worker, t) for t in trials}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                out.append(fut.result())
+                on_result(out[-1])
+    except BrokenProcessPool as e:
+        raise CraneError(f"an evaluation worker died ({e}): rerun with --workers 1 to see why") from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return out
+
+
+class _RayWorker:
+    """A Ray actor body: a TrialRunner that lives as long as the evaluation."""
+
+    def __init__(self, job: EvalJob):
+        _limit_threads()
+        self.runner = TrialRunner(job)
+        _limit_threads()
+
+    def run(self, trial: Trial) -> TrialResult:
+        return self.runner.run(trial)
+
+
+def _run_ray(job: EvalJob, trials: Sequence[Trial], workers: int, address: str | None,
+             on_result: OnResult) -> list[TrialResult]:
+    """The same trials as Ray actor calls: on a cluster at `address`, or a local Ray of `workers` CPUs."""
+    try:
+        import ray
+    except ImportError:
+        raise CraneError("the Ray backend needs Ray: install it with `pip install 'crane[ray]'` "
+                         "or use --backend local") from None
+    started = not ray.is_initialized()
+    if started:
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            where = f"the Ray cluster at {address}" if address else "a local Ray"
+            raise CraneError(f"cannot start {where} ({e}): check --address or use --backend local") from None
+    try:
+        actor_cls = ray.remote(num_cpus=1)(_RayWorker)
+        actors = [actor_cls.remote(job) for _ in range(min(workers, len(trials)))]
+        return _drain_ray(ray, actors, trials, on_result)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _drain_ray(ray: Any, actors: list, trials: Sequence[Trial], on_result: OnResult) -> list[TrialResult]:
+    """Keep two calls in flight per actor; collect results as they come."""
+    queue = list(reversed(trials))
+    inflight: dict[Any, Any] = {}
+
+    def submit(actor: Any) -> None:
+        if queue:
+            inflight[actor.run.remote(queue.pop())] = actor
+
+    for actor in actors:
+        submit(actor)
+        submit(actor)
+    out: list[TrialResult] = []
+    while inflight:
+        done, _ = ray.wait(list(inflight), num_returns=1)
+        actor = inflight.pop(done[0])
+        try:
+            out.append(ray.get(done[0]))
+        except ray.exceptions.RayTaskError as e:
+            cause = e.as_instanceof_cause()
+            if isinstance(cause, CraneError):
+                raise CraneError(str(cause).splitlines()[-1]) from None
+            raise
+        except ray.exceptions.RayActorError as e:
+            raise CraneError(f"a Ray evaluation worker died ({e}): rerun with --backend local "
+                             "--workers 1 to see why") from None
+        on_result(out[-1])
+        submit(actor)
+    return out
+
+
+# --------------------------------------------------------------------------- artifacts
+
+
+def results_tables(results: Sequence[TrialResult]) -> tuple[pa.Table, pa.Table]:
+    """trials.parquet and paths.parquet as arrow tables, in the order of `results`."""
+    rows = {f.name: [r.row[f.name] for r in results] for f in TRIALS_SCHEMA}
+    trials = pa.Table.from_pydict(rows, schema=TRIALS_SCHEMA)
+    cols: dict[str, list[np.ndarray]] = {f.name: [] for f in PATHS_SCHEMA}
+    for r in results:
+        n = len(r.path["step"])
+        for key in ("trial", "world_id", "task_id", "repeat"):
+            cols[key].append(np.full(n, r.row[key]))
+        for key, values in r.path.items():
+            cols[key].append(np.asarray(values))
+    arrays = [pa.array(np.concatenate(cols[f.name]) if cols[f.name] else [], type=f.type)
+              for f in PATHS_SCHEMA]
+    return trials, pa.Table.from_arrays(arrays, schema=PATHS_SCHEMA)
+
+
+def summarise(trials: pa.Table) -> dict[str, Any]:
+    """Success rate, outcome counts and means: what `crane eval` prints and summary.json records."""
+    df = trials.to_pandas()
+    ok = df[df["success"]]
+    metrics = ("path_length", "switches", "steps", "energy", "min_clearance", "goal_error")
+
+    def means(frame) -> dict[str, float | None]:
+        return {m: (float(frame[m].mean()) if len(frame) else None) for m in metrics}
+
+    return {
+        "trials": int(len(df)),
+        "successes": int(df["success"].sum()),
+        "success_rate": float(df["success"].mean()) if len(df) else 0.0,
+        "outcomes": {o: int((df["outcome"] == o).sum()) for o in OUTCOMES},
+        "mean_over_successes": means(ok),
+        "mean_over_all": means(df),
+        "decision_ms_mean": float(df["decision_ms_mean"].mean()),
+        "decision_ms_p99": float(df["decision_ms_p99"].max()),
+        "planning_ms_mean": float(df["planning_ms"].mean()),
+        "success_by_world": {str(int(w)): float(g["success"].mean())
+                             for w, g in df.groupby("world_id")},
+    }
+
+
+def write_eval(out_dir: str | Path, results: Sequence[TrialResult],
+               summary: dict[str, Any]) -> dict[str, Any]:
+    """Write trials.parquet, paths.parquet and summary.json into out_dir, all or nothing."""
+    trials, paths = results_tables(results)
+    summary = dict(summary)
+    summary["results"] = summarise(trials)
+    with atomic_dir(out_dir) as tmp:
+        pq.write_table(trials, tmp / TRIALS_FILE, compression="zstd")
+        pq.write_table(paths, tmp / PATHS_FILE, compression="zstd")
+        summary["files"] = {name: sha256_file(tmp / name) for name in (TRIALS_FILE, PATHS_FILE)}
+        (tmp / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    return summary
+
+
+# --------------------------------------------------------------------------- the whole stage
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    """One `crane eval`: which planner, on which worlds, how many trials, run where."""
+
+    factory: PlannerFactory
+    worlds: Path
+    out_dir: Path  # runs/NAME/eval
+    run_dir: Path  # runs/NAME
+    seed: int = 0
+    trials: int | None = None  # None: the whole protocol
+    workers: int = 1
+    backend: str = "local"
+    address: str | None = None
+    lidar_noise: float = 0.0
+    command: str = ""
+
+
+@dataclass
+class EvalPlan:
+    """What an EvalRequest resolves to before any trial runs (the command shows it)."""
+
+    request: EvalRequest
+    trials: list[Trial]
+    protocol_size: int
+    per_repeat: int
+    planner: Planner
+    env_config: EnvConfig
+    world_digest: str
+
+
+def prepare(request: EvalRequest) -> EvalPlan:
+    """Check every input and build the trial list, so a bad option fails before any work."""
+    from ..world.storage import load_set
+    from .protocol import build_protocol, select_trials, trials_per_repeat
+
+    if request.backend not in BACKENDS:
+        raise CraneError(f"--backend must be one of {', '.join(BACKENDS)} (got {request.backend!r})")
+    if request.workers < 1:
+        raise CraneError(f"--workers must be at least 1 (got {request.workers})")
+    if request.lidar_noise < 0:
+        raise CraneError(f"--lidar-noise must be a non-negative standard deviation in metres "
+                         f"(got {request.lidar_noise})")
+    ws = load_set(request.worlds)
+    protocol = build_protocol(ws, request.seed)
+    trials = select_trials(protocol, request.trials)
+    planner = request.factory()
+    return EvalPlan(request, trials, len(protocol), trials_per_repeat(protocol), planner,
+                    eval_env_config(planner, request.lidar_noise), ws.digest)
+
+
+def execute(plan: EvalPlan, on_result: OnResult | None = None) -> dict[str, Any]:
+    """Run the plan's trials and write runs/NAME/eval; returns summary.json's content."""
+    req = plan.request
+    job = EvalJob(req.factory, str(req.worlds), req.lidar_noise)
+    t0 = time.perf_counter()
+    results = run_trials(job, plan.trials, req.workers, req.backend, req.address, on_result,
+                         planner=plan.planner)
+    wall = time.perf_counter() - t0
+    return write_eval(req.out_dir, results, _summary_header(plan, wall))
+
+
+def _summary_header(plan: EvalPlan, wall_s: float) -> dict[str, Any]:
+    req, planner, cfg = plan.request, plan.planner, plan.env_config
+    conf = getattr(planner, "config", {}) or {}
+    inputs = {name: sha256_file(req.run_dir / name)
+              for name in (POLICY_FILE, POLICY_CONFIG) if (req.run_dir / name).is_file()}
+    return {
+        "created_by": req.command,
+        "package_version": __version__,
+        "protocol": {
+            "trials": len(plan.trials),
+            "protocol_trials": plan.protocol_size,
+            "trials_per_repeat": plan.per_repeat,
+            "repeats": REPEATS,
+            "order": "repeat-major",
+            "seed": req.seed,
+            "lidar_noise": req.lidar_noise,
+            "max_steps": cfg.max_steps,
+            "safety_distance": cfg.safety_distance,
+            "goal_tolerance": cfg.reward.goal_tolerance,
+            "worlds": {"path": str(req.worlds), "digest": plan.world_digest},
+        },
+        "policy": {
+            "name": planner.name,
+            "action_mode": planner.action_mode,
+            "run": str(req.run_dir),
+            "config_digest": config_digest(conf),
+            "config": conf,
+            "inputs": inputs,
+        },
+        "env": to_dict(cfg),
+        "execution": {"backend": req.backend, "workers": req.workers, "wall_s": round(wall_s, 3)},
+    }

@@ -1,0 +1,112 @@
+"""Every number of a training run in one typed object, echoed into `runs/NAME/config.json`.
+
+Profiles: `paper` is the paper's schedule (50 epochs x 25 episodes, batch 256, Adam 1e-3, polyak
+0.995, noise 0.1, HER ratio 0.8; meant for a GPU); `default` trains a good policy on the 2-core CPU
+machine within the hour; `smoke` runs in seconds for CI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from ..world.config import EnvConfig, from_dict, to_dict
+
+ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
+HER_STRATEGIES = ("none", "near", "priority", "future")
+PROFILES = ("smoke", "default", "paper")
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Conv trunk on the lidar (paper: kernels 8x4, 4x2, 3x1 rising to 64 channels, ReLU), then one
+    LSTM over a short history of scans joined with the position features, then fully connected layers."""
+
+    channels: tuple[int, int, int] = (16, 32, 64)
+    kernels: tuple[tuple[int, int], ...] = ((8, 4), (4, 2), (3, 1))
+    strides: tuple[tuple[int, int], ...] = ((4, 2), (2, 2), (2, 2))  # -> 64 x 8 x 2 = 1024 features
+    lstm_hidden: int = 256
+    hidden: int = 256
+    history: int = 4  # scans the LSTM sees (current and 3 before)
+
+
+@dataclass(frozen=True)
+class HERConfig:
+    strategy: str = "priority"
+    ratio: float = 0.8
+    near_window: int = 15  # steps after the sampled one that count as "near"
+    near_prob_early: float = 0.7
+    near_prob_late: float = 0.3
+    switch_epoch: int = 10  # the paper: after 10 epochs, prefer farther goals
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    algo: str = "hybrid-td3"
+    profile: str = "default"
+    seed: int = 0
+    device: str = "cpu"
+    epochs: int = 20
+    episodes_per_epoch: int = 25
+    max_steps: int = 150
+    batch_size: int = 128
+    updates_per_episode: int = 20
+    warmup_episodes: int = 20  # random actions first: the initial actor barely moves the load
+    buffer_steps: int = 200_000
+    lr: float = 1e-3
+    gamma: float = 0.98
+    n_step: int = 3
+    polyak: float = 0.995
+    policy_delay: int = 2
+    explore_noise: float = 0.1
+    target_noise: float = 0.1
+    target_noise_clip: float = 0.3
+    # Exploration over the operation k (hybrid) or the discrete action (DQN): epsilon decays
+    # linearly from start to end over the first `epsilon_decay_episodes` episodes.
+    epsilon_start: float = 0.3
+    epsilon_end: float = 0.05
+    epsilon_decay_episodes: int = 300
+    grad_clip: float = 10.0
+    eval_tasks: int = 30  # held-out tasks evaluated (deterministic policy) at each epoch end
+    torch_threads: int = 2
+    net: NetConfig = field(default_factory=NetConfig)
+    her: HERConfig = field(default_factory=HERConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> "TrainConfig":
+        return from_dict(TrainConfig, data)
+
+    @property
+    def total_episodes(self) -> int:
+        return self.epochs * self.episodes_per_epoch
+
+
+def profile_config(profile: str, **overrides: Any) -> TrainConfig:
+    """The named profile with `overrides` (top-level fields; `her_strategy` sets her.strategy)."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}: choose one of {', '.join(PROFILES)}")
+    base = TrainConfig(profile=profile)
+    if profile == "paper":
+        base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
+                       buffer_steps=1_000_000, eval_tasks=60, device="cuda")
+    elif profile == "smoke":
+        base = replace(base, epochs=2, episodes_per_epoch=3, max_steps=30, batch_size=16,
+                       updates_per_episode=2, warmup_episodes=2, buffer_steps=5_000, eval_tasks=2,
+                       epsilon_decay_episodes=4,
+                       net=NetConfig(channels=(4, 8, 8), lstm_hidden=32, hidden=32, history=2),
+                       env=replace(EnvConfig(), max_steps=30))
+    her = base.her
+    if "her_strategy" in overrides:
+        her = replace(her, strategy=overrides.pop("her_strategy"))
+    if her.strategy not in HER_STRATEGIES:
+        raise ValueError(f"unknown HER strategy {her.strategy!r}: choose one of {', '.join(HER_STRATEGIES)}")
+    cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
+    if cfg.algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {cfg.algo!r}: choose one of {', '.join(ALGOS)}")
+    if cfg.env.max_steps != cfg.max_steps:
+        cfg = replace(cfg, env=replace(cfg.env, max_steps=cfg.max_steps))
+    return cfg

@@ -1,0 +1,142 @@
+"""Hybrid-action TD3 (the paper): pick one fundamental operation k and its speed x_k.
+
+Networks: one encoder (conv trunk on each scan + LSTM over the history, joined with state and goal
+features) shared by twin multi-pass critics Q1, Q2 (Q_k sees x_k only) and an actor head giving the
+three speeds; k = argmax_k Q1_k(s, x). The encoder learns from the critic loss; the actor reads its
+features detached (as in DrQ / SAC-AE): one conv+LSTM pass per sample instead of three, which is what
+makes the conv+LSTM trunk affordable on a CPU. A departure from the paper, where the actor and the
+critic each have their own trunk.
+
+Actor objective: -sum_k Q1_k(s, x_k) (P-DQN style). With multi-pass critics each speed is pushed by its
+own Q_k, so the speeds of operations not chosen now stay useful for when they are chosen; the
+executed-k objective (-max_k Q_k) left those speeds untrained and the policy stalled (probe: 0.12 vs
+0.91 held-out success).
+
+Speeds: the actor's tanh output u maps to x = sign(u) (floor + (1 - floor)|u|), the env's speed floor
+made differentiable, so no deterministic action can stall on a near-zero speed.
+
+Exploration: Gaussian noise (0.1) on u, epsilon-greedy over k (epsilon schedule in TrainConfig).
+Critic target: r^(n) + gamma^n max_k min(Q1'_k, Q2'_k)(s', x'), with target policy smoothing on u'.
+Stored action: [k, x_0, x_1, x_2] (the executed speeds after the map).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .common import Inputs, finite_or_raise, soft_update
+from .config import TrainConfig
+from .networks import Encoder, MultiPassQ, init_orthogonal, mlp
+
+
+class HybridTD3:
+    name = "hybrid-td3"
+    action_mode = "hybrid"
+    action_dim = 4
+
+    def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):
+        self.cfg, self.device = cfg, torch.device(device)
+        env = cfg.env
+        self.inputs = Inputs(env, self.device)
+        n = cfg.net
+        self.floor = env.speed_floor
+        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)
+        h = self.encoder.out_dim
+        self.q1, self.q2 = MultiPassQ(h, n.hidden), MultiPassQ(h, n.hidden)
+        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
+        for m in (self.encoder, self.q1, self.q2, self.actor):
+            init_orthogonal(m)
+            m.to(self.device)
+        self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
+            copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))
+        critic_params = [*self.encoder.parameters(), *self.q1.parameters(), *self.q2.parameters()]
+        self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.updates = 0
+
+    # ------------------------------------------------------------------ acting
+    def speed_map(self, u: torch.Tensor) -> torch.Tensor:
+        sign = torch.where(u >= 0, 1.0, -1.0)
+        return sign * (self.floor + (1.0 - self.floor) * u.abs())
+
+    @torch.no_grad()
+    def act(self, lidar, state, achieved, goal, explore: bool, rng: np.random.Generator,
+            epsilon: float = 0.0):
+        """One decision from a history window (H, ...) and the goal: (env action, stored action)."""
+        lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
+        h = self.encoder(lid, vec)
+        u = self.actor(h)
+        if explore:
+            u = (u + torch.as_tensor(rng.normal(0.0, self.cfg.explore_noise, 3), dtype=torch.float32)).clamp(-1, 1)
+        x = self.speed_map(u)
+        k = int(self.q1(h, x).argmax(dim=1).item())
+        if explore and rng.random() < epsilon:
+            k = int(rng.integers(3))
+        xs = x[0].cpu().numpy().astype(np.float32)
+        return (k, xs), np.array([k, *xs], dtype=np.float32)
+
+    def random_action(self, rng: np.random.Generator):
+        k = int(rng.integers(3))
+        x = self.speed_map(torch.as_tensor(rng.uniform(-1, 1, 3), dtype=torch.float32)).numpy().astype(np.float32)
+        return (k, x), np.array([k, *x], dtype=np.float32)
+
+    # ------------------------------------------------------------------ learning
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        cfg = self.cfg
+        lid, vec = self.inputs.batch(batch, "obs_")
+        nlid, nvec = self.inputs.batch(batch, "next_")
+        act = torch.as_tensor(batch["action"], device=self.device)
+        k = act[:, 0].long()
+        x = act[:, 1:]
+        r = torch.as_tensor(batch["reward"], device=self.device)
+        disc = torch.as_tensor(batch["discount"], device=self.device)
+
+        with torch.no_grad():
+            hn = self.encoder_t(nlid, nvec)
+            un = self.actor_t(hn)
+            noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            xn = self.speed_map((un + noise).clamp(-1, 1))
+            qn = torch.min(self.q1_t(hn, xn), self.q2_t(hn, xn)).max(dim=1).values
+            y = r + disc * qn
+
+        h = self.encoder(lid, vec)
+        q1 = self.q1(h, x).gather(1, k[:, None]).squeeze(1)
+        q2 = self.q2(h, x).gather(1, k[:, None]).squeeze(1)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_([p for g in self.critic_opt.param_groups for p in g["params"]], cfg.grad_clip)
+        self.critic_opt.step()
+        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
+
+        self.updates += 1
+        if self.updates % cfg.policy_delay == 0:
+            hd = h.detach()
+            xa = self.speed_map(self.actor(hd))
+            actor_loss = -self.q1(hd, xa).sum(dim=1).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+            self.actor_opt.step()
+            out["actor_loss"] = float(actor_loss.item())
+            for t, s in ((self.encoder_t, self.encoder), (self.q1_t, self.q1), (self.q2_t, self.q2),
+                         (self.actor_t, self.actor)):
+                soft_update(t, s, cfg.polyak)
+        return finite_or_raise(out)
+
+    # ------------------------------------------------------------------ state
+    def modules(self) -> dict[str, nn.Module]:
+        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor,
+                "encoder_t": self.encoder_t, "q1_t": self.q1_t, "q2_t": self.q2_t, "actor_t": self.actor_t}
+
+    def policy_modules(self) -> dict[str, nn.Module]:
+        """What acting needs: the policy file holds only these."""
+        return {"encoder": self.encoder, "q1": self.q1, "actor": self.actor}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"critic": self.critic_opt, "actor": self.actor_opt}

@@ -1,0 +1,98 @@
+"""Policy files: `policy.safetensors` (weights of what acting needs) + `policy.json` (the full config).
+
+Loading runs no pickle: safetensors holds only tensors, the JSON only the TrainConfig, from which the
+agent is rebuilt and the weights loaded strictly. `load_policy` returns a Planner for `crane eval`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from .. import __version__
+from ..artifacts import atomic_path, write_json
+from .agents import make_agent
+from .config import TrainConfig
+from .history import History
+
+FORMAT_VERSION = 1
+
+
+class PolicyFileError(Exception):
+    """A policy file that is missing, corrupt or of another format."""
+
+
+def save_policy(agent, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {f"{name}.{k}": v.detach().cpu().contiguous()
+               for name, m in agent.policy_modules().items() for k, v in m.state_dict().items()}
+    with atomic_path(directory / "policy.safetensors") as tmp:
+        save_file(tensors, str(tmp), metadata={"algo": agent.name, "format_version": str(FORMAT_VERSION)})
+    write_json(directory / "policy.json", {"format_version": FORMAT_VERSION, "algo": agent.name,
+                                            "package_version": __version__, "config": agent.cfg.to_dict(),
+                                            **(extra or {})})
+    return directory / "policy.safetensors"
+
+
+def load_agent(directory: str | Path, device: str = "cpu"):
+    """Rebuild the agent of a policy folder (weights of the acting modules loaded strictly)."""
+    directory = Path(directory)
+    meta_path, weights = directory / "policy.json", directory / "policy.safetensors"
+    if not meta_path.exists() or not weights.exists():
+        raise PolicyFileError(f"no policy at {directory}")
+    try:
+        meta = json.loads(meta_path.read_text())
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise PolicyFileError(f"policy at {directory} has format {meta.get('format_version')}, "
+                                  f"this crane reads {FORMAT_VERSION}")
+        cfg = TrainConfig.from_dict(meta["config"])
+        tensors = load_file(str(weights), device=device)
+    except PolicyFileError:
+        raise
+    except Exception as e:  # corrupt JSON or safetensors
+        raise PolicyFileError(f"policy at {directory} is unreadable ({type(e).__name__}: {e})") from None
+    agent = make_agent(cfg, device)
+    for name, module in agent.policy_modules().items():
+        prefix = name + "."
+        sd = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+        try:
+            module.load_state_dict(sd, strict=True)
+        except RuntimeError as e:
+            raise PolicyFileError(f"policy at {directory} does not match its config: {e}") from None
+    return agent, meta
+
+
+class LearnedPlanner:
+    """A trained agent behind the Planner protocol: deterministic, with its own scan history."""
+
+    def __init__(self, agent, meta: dict[str, Any]):
+        self.agent, self.meta = agent, meta
+        self.name, self.action_mode = agent.name, agent.action_mode
+        self.config = meta["config"]
+        env = agent.cfg.env
+        self.history = History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
+        self._rng = np.random.default_rng(0)  # unused by a deterministic policy; the API wants one
+
+    def reset(self, env: Any, obs: dict) -> None:
+        self.history.reset(obs)
+        self._started = False
+
+    def act(self, obs: dict) -> Any:
+        if self._started:
+            self.history.push(obs)
+        self._started = True
+        action, _ = self.agent.act(*self.history.window(), explore=False, rng=self._rng)
+        return action
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu") -> LearnedPlanner:
+    """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json)."""
+    torch.set_grad_enabled(True)
+    agent, meta = load_agent(run_dir, device)
+    return LearnedPlanner(agent, meta)

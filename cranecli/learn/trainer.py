@@ -1,0 +1,334 @@
+"""One trainer for every agent: collect an episode, store it, optimise, evaluate each epoch, checkpoint.
+
+The loop reads top to bottom (`Trainer.run`). Everything that makes a run continue exactly where it
+stopped lives in the checkpoint written atomically at each epoch end: networks, target networks,
+optimisers, the replay buffer, the counters that drive the exploration schedules, and every RNG
+state (trainer, replay, torch). A resumed run therefore draws the same episodes and batches as an
+uninterrupted one and ends with the same weights.
+
+The run folder describes itself (rl-baselines3-zoo style):
+  config.json         the TrainConfig, command, seed, package version, world sets read (sha256)
+  metrics.parquet     one row per training episode
+  evals.parquet       one row per epoch: the deterministic policy on held-out tasks
+  policy.safetensors  + policy.json: the last policy (reloaded and checked as soon as it is written)
+  best/               the policy of the best epoch evaluation
+  checkpoints/last/   what --resume needs
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from .. import __version__
+from ..artifacts import atomic_dir, atomic_path, write_json
+from ..world.env import TowerCraneEnv
+from ..world.reward import is_success, reward as reward_fn
+from .agents import make_agent
+from .common import linear_schedule
+from .config import TrainConfig
+from .history import History
+from .policy import load_agent, save_policy
+from .replay import Episode, EpisodeReplay
+
+CHECKPOINT_VERSION = 1
+
+
+class TrainingDiverged(Exception):
+    """A NaN or inf loss: the run stops, its last checkpoint is the last good state."""
+
+
+@dataclass
+class EpisodeResult:
+    episode: Episode
+    ret: float
+    success: bool
+    outcome: str
+    steps: int
+    switches: int
+    world_id: int
+    task_id: int
+
+
+def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
+                seed: int, explore: bool, random_actions: bool = False, epsilon: float = 0.0,
+                options: dict | None = None) -> EpisodeResult:
+    """Play one episode; return it in replay form with its statistics."""
+    obs, info = env.reset(seed=seed, options=options)
+    history.reset(obs)
+    n_lid = history.n_lidar
+    lidar, state, ach = [obs["observation"][:n_lid]], [obs["observation"][n_lid:]], [obs["achieved_goal"]]
+    actions, colls, costs = [], [], []
+    ret, switches, outcome = 0.0, 0, "timeout"
+    while True:
+        if random_actions:
+            action, stored = agent.random_action(rng)
+        else:
+            action, stored = agent.act(*history.window(), explore=explore, rng=rng, epsilon=epsilon)
+        obs, r, term, trunc, info = env.step(action)
+        history.push(obs)
+        lidar.append(obs["observation"][:n_lid])
+        state.append(obs["observation"][n_lid:])
+        ach.append(obs["achieved_goal"])
+        actions.append(stored)
+        colls.append(info["collision"])
+        costs.append(info["shaping_cost"])
+        ret += r
+        switches += int(info["switched"])
+        if term or trunc:
+            outcome = info["outcome"]
+            break
+    ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), np.asarray(obs["desired_goal"]),
+                 np.asarray(actions), np.asarray(colls), np.asarray(costs, dtype=np.float32))
+    return EpisodeResult(ep, ret, outcome == "reached", outcome, len(actions), switches,
+                         info.get("world_id", env.world.world_id), env.task.task_id)
+
+
+@dataclass
+class TrainState:
+    """Counters that must survive a resume (schedules read them)."""
+
+    episode: int = 0
+    epoch: int = 0
+    wall: float = 0.0
+    best_eval: float = -1.0
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    evals: list[dict[str, Any]] = field(default_factory=list)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, train_worlds: Any, eval_worlds: Any | None,
+                 device: str = "cpu", extra_meta: dict[str, Any] | None = None,
+                 on_episode: Callable[[dict[str, Any]], None] | None = None):
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.device = torch.device(device)
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.agent = make_agent(cfg, self.device)
+        self.env = TowerCraneEnv(world_set=train_worlds, action_mode=self.agent.action_mode,
+                                 config=cfg.env, task_mode="sample")
+        self.eval_env = (TowerCraneEnv(world_set=eval_worlds, action_mode=self.agent.action_mode,
+                                       config=cfg.env, task_mode="set") if eval_worlds is not None else None)
+        n_lid = cfg.env.lidar.rows * cfg.env.lidar.columns
+        self.history = History(cfg.net.history, n_lid)
+        rcfg, crane = cfg.env.reward, cfg.env.crane
+        self.replay = EpisodeReplay(
+            cfg.buffer_steps, n_lid, 6, self.agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
+            cfg.n_step,
+            reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
+            success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)
+        self.state = TrainState()
+        self.extra_meta = extra_meta or {}
+        self.on_episode = on_episode
+        self.eval_plan = self._eval_plan()
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, stop_after_episodes: int | None = None) -> TrainState:
+        """Train until the profile's episodes are done (or `stop_after_episodes` more, for tests)."""
+        cfg, st = self.cfg, self.state
+        done_here = 0
+        while st.episode < cfg.total_episodes:
+            t0 = time.perf_counter()
+            res = self._collect()
+            self.replay.add(res.episode)
+            losses = self._optimise()
+            st.wall += time.perf_counter() - t0
+            row = {"epoch": st.episode // cfg.episodes_per_epoch, "episode": st.episode,
+                   "world_id": res.world_id, "task_id": res.task_id, "return": res.ret,
+                   "success": res.success, "outcome": res.outcome, "steps": res.steps,
+                   "switches": res.switches, "critic_loss": losses.get("critic_loss", np.nan),
+                   "actor_loss": losses.get("actor_loss", np.nan), "epsilon": self.epsilon(),
+                   "wall_s": st.wall}
+            st.metrics.append(row)
+            st.episode += 1
+            done_here += 1
+            if st.episode % cfg.episodes_per_epoch == 0:
+                self._end_epoch()
+            if self.on_episode:
+                self.on_episode(row)
+            if stop_after_episodes is not None and done_here >= stop_after_episodes:
+                break
+        if st.episode >= cfg.total_episodes:
+            self._finish()
+        return st
+
+    def epsilon(self) -> float:
+        c = self.cfg
+        return linear_schedule(c.epsilon_start, c.epsilon_end, c.epsilon_decay_episodes, self.state.episode)
+
+    def _collect(self) -> EpisodeResult:
+        seed = int(self.rng.integers(2**31 - 1))
+        warm = self.state.episode < self.cfg.warmup_episodes
+        return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
+                           random_actions=warm, epsilon=self.epsilon())
+
+    def _optimise(self) -> dict[str, float]:
+        if self.replay.n_transitions < self.cfg.batch_size:
+            return {}
+        self.replay.epoch = self.state.episode // self.cfg.episodes_per_epoch
+        sums: dict[str, list[float]] = {}
+        for _ in range(self.cfg.updates_per_episode):
+            try:
+                out = self.agent.update(self.replay.sample(self.cfg.batch_size))
+            except FloatingPointError as e:
+                raise TrainingDiverged(
+                    f"training diverged at episode {self.state.episode} ({e}); the last good checkpoint "
+                    f"is kept in {self.run_dir / 'checkpoints' / 'last'}") from None
+            for k, v in out.items():
+                sums.setdefault(k, []).append(v)
+        return {k: float(np.mean(v)) for k, v in sums.items()}
+
+    # ------------------------------------------------------------------ evaluation
+    def _eval_plan(self) -> list[dict[str, Any]]:
+        """Fixed held-out (world, task, seed) triples: the same every epoch and for every method."""
+        if self.eval_env is None:
+            return []
+        pairs = [(t.world_id, t.task_id) for t in self.eval_env.tasks]
+        # Round-robin over worlds so a prefix covers every world.
+        by_world: dict[int, list] = {}
+        for w, t in pairs:
+            by_world.setdefault(w, []).append(t)
+        order = []
+        for i in range(max(len(v) for v in by_world.values())):
+            for w in sorted(by_world):
+                if i < len(by_world[w]):
+                    order.append((w, by_world[w][i]))
+        plan = []
+        for i in range(self.cfg.eval_tasks):
+            w, t = order[i % len(order)]
+            plan.append({"world_id": w, "task_id": t, "seed": 10_000 + i})
+        return plan
+
+    def evaluate(self) -> dict[str, float]:
+        if not self.eval_plan:
+            return {}
+        outcomes, rets, steps = [], [], []
+        rng = np.random.default_rng(0)  # not used by a deterministic policy
+        for p in self.eval_plan:
+            res = run_episode(self.eval_env, self.agent, self.history, rng, seed=p["seed"], explore=False,
+                              options={"world_id": p["world_id"], "task_id": p["task_id"]})
+            outcomes.append(res.outcome)
+            rets.append(res.ret)
+            steps.append(res.steps)
+        o = np.asarray(outcomes)
+        return {"eval_success": float(np.mean(o == "reached")), "eval_collision": float(np.mean(o == "collision")),
+                "eval_timeout": float(np.mean(o == "timeout")), "eval_return": float(np.mean(rets)),
+                "eval_steps": float(np.mean(steps)), "eval_trials": float(len(o))}
+
+    def _end_epoch(self) -> None:
+        st = self.state
+        t0 = time.perf_counter()
+        ev = self.evaluate()
+        st.wall += time.perf_counter() - t0
+        epoch = st.episode // self.cfg.episodes_per_epoch - 1
+        recent = st.metrics[-self.cfg.episodes_per_epoch:]
+        row = {"epoch": epoch, "episodes": st.episode, "train_success": float(np.mean([m["success"] for m in recent])),
+               "train_return": float(np.mean([m["return"] for m in recent])), "wall_s": st.wall, **ev}
+        st.evals.append(row)
+        st.epoch = epoch + 1
+        if ev and ev["eval_success"] > st.best_eval:
+            st.best_eval = ev["eval_success"]
+            save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev})
+        self._write_metrics()
+        self.save_checkpoint()
+
+    # ------------------------------------------------------------------ artifacts
+    def write_config(self, command: str) -> None:
+        meta = {"config": self.cfg.to_dict(), "command": command, "seed": self.cfg.seed,
+                "package_version": __version__, "algo": self.cfg.algo, **self.extra_meta}
+        write_json(self.run_dir / "config.json", meta)
+
+    def _write_metrics(self) -> None:
+        for name, rows in (("metrics.parquet", self.state.metrics), ("evals.parquet", self.state.evals)):
+            if rows:
+                with atomic_path(self.run_dir / name) as tmp:
+                    pq.write_table(pa.Table.from_pylist(rows), tmp)
+
+    def _finish(self) -> None:
+        """Write the last policy and prove it loads: reload it and compare actions on real inputs."""
+        save_policy(self.agent, self.run_dir, {"episodes": self.state.episode, "best_eval": self.state.best_eval})
+        reloaded, _ = load_agent(self.run_dir, str(self.device))
+        obs, _ = self.env.reset(seed=12345)
+        self.history.reset(obs)
+        win = self.history.window()
+        a1, _ = self.agent.act(*win, explore=False, rng=self.rng)
+        a2, _ = reloaded.act(*win, explore=False, rng=self.rng)
+        if not np.allclose(np.hstack([np.ravel(x) for x in _flat(a1)]),
+                           np.hstack([np.ravel(x) for x in _flat(a2)]), atol=1e-5):
+            raise RuntimeError("the saved policy does not reproduce the trained agent's actions")
+
+    # ------------------------------------------------------------------ checkpoint / resume
+    def save_checkpoint(self) -> Path:
+        target = self.run_dir / "checkpoints" / "last"
+        with atomic_dir(target) as tmp:
+            nets = {f"module.{k}": m.state_dict() for k, m in self.agent.modules().items()}
+            opts = {f"optim.{k}": o.state_dict() for k, o in self.agent.optimizers().items()}
+            torch.save({**nets, **opts, "torch_rng": torch.get_rng_state()}, tmp / "agent.pt")
+            np.savez(tmp / "replay.npz", **self.replay.state_dict())
+            st = self.state
+            meta = {"version": CHECKPOINT_VERSION, "episode": st.episode, "epoch": st.epoch, "wall": st.wall,
+                    "best_eval": st.best_eval, "agent_updates": self.agent.updates,
+                    "rng": self.rng.bit_generator.state, "replay_rng": self.replay.rng.bit_generator.state,
+                    "config": self.cfg.to_dict()}
+            (tmp / "state.json").write_text(json.dumps(meta, default=_json_int))
+        return target
+
+    def load_checkpoint(self) -> None:
+        src = self.run_dir / "checkpoints" / "last"
+        meta = json.loads((src / "state.json").read_text())
+        if meta.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint version {meta.get('version')} is not {CHECKPOINT_VERSION}")
+        blob = torch.load(src / "agent.pt", map_location=self.device, weights_only=True)
+        for k, m in self.agent.modules().items():
+            m.load_state_dict(blob[f"module.{k}"])
+        for k, o in self.agent.optimizers().items():
+            o.load_state_dict(blob[f"optim.{k}"])
+        torch.set_rng_state(blob["torch_rng"])
+        with np.load(src / "replay.npz", allow_pickle=False) as z:
+            self.replay.load_state_dict({k: z[k] for k in z.files})
+        self.rng.bit_generator.state = meta["rng"]
+        self.replay.rng.bit_generator.state = meta["replay_rng"]
+        self.agent.updates = int(meta["agent_updates"])
+        st = self.state
+        st.episode, st.epoch, st.wall, st.best_eval = meta["episode"], meta["epoch"], meta["wall"], meta["best_eval"]
+        for name, attr in (("metrics.parquet", "metrics"), ("evals.parquet", "evals")):
+            p = self.run_dir / name
+            rows = pq.read_table(p).to_pylist() if p.exists() else []
+            # Rows written after the checkpoint (none: both are written at epoch end) are dropped.
+            setattr(st, attr, [r for r in rows if r.get("episode", r.get("episodes", 0)) < st.episode
+                               or attr == "evals"])
+
+    def close(self) -> None:
+        self.env.close()
+        if self.eval_env is not None:
+            self.eval_env.close()
+
+
+def _flat(action):
+    if isinstance(action, tuple):
+        return [np.asarray(action[0], dtype=np.float64), np.asarray(action[1], dtype=np.float64)]
+    return [np.asarray(action, dtype=np.float64)]
+
+
+def _json_int(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    raise TypeError(type(o))
+
+
+def clear_run(run_dir: Path) -> None:
+    """Remove a previous run's artifacts (a fresh, non-resumed run into an existing folder)."""
+    for name in ("checkpoints", "best"):
+        shutil.rmtree(run_dir / name, ignore_errors=True)
+    for name in ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json"):
+        (run_dir / name).unlink(missing_ok=True)
