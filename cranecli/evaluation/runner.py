@@ -10,7 +10,9 @@ are the same whatever the worker count or backend; only the timing columns diffe
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
+import logging
 import math
 import multiprocessing
 import os
@@ -37,9 +39,11 @@ from .protocol import REPEATS, Trial
 
 PlannerFactory = Callable[[], Planner]
 BACKENDS = ("local", "ray")
-TIMING_COLUMNS = ("decision_ms_mean", "decision_ms_p99", "planning_ms")
+# Wall-clock columns: the only ones that differ between two evaluations of the same protocol.
+TIMING_COLUMNS = ("decision_ms_mean", "decision_ms_p99", "planning_ms", "decision_ms")
 TRIALS_FILE, PATHS_FILE, SUMMARY_FILE = "trials.parquet", "paths.parquet", "summary.json"
-POLICY_FILE, POLICY_CONFIG = "policy.safetensors", "config.json"
+POLICY_FILE = "policy.safetensors"
+POLICY_INPUTS = (POLICY_FILE, "policy.json", "config.json")  # recorded by sha256 when present
 OUTCOMES = ("reached", "collision", "timeout")
 
 _KEY_FIELDS = [("trial", pa.int32()), ("world_id", pa.int32()), ("task_id", pa.int32()),
@@ -55,7 +59,7 @@ PATHS_SCHEMA = pa.schema(_KEY_FIELDS + [
     ("step", pa.int32()), ("theta", pa.float64()), ("r", pa.float64()), ("h", pa.float64()),
     ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()), ("operation", pa.int32()),
     ("speed_slew", pa.float64()), ("speed_trolley", pa.float64()), ("speed_hoist", pa.float64()),
-    ("clearance", pa.float64()),
+    ("clearance", pa.float64()), ("decision_ms", pa.float64()),
 ])
 SPEED_COLUMNS = ("speed_slew", "speed_trolley", "speed_hoist")
 
@@ -68,12 +72,18 @@ def load_learned_policy(run_dir: str | Path) -> Planner:
     run_dir = Path(run_dir)
     if not run_dir.is_dir() or not (run_dir / POLICY_FILE).is_file():
         raise CraneError(f"no policy at {run_dir}: run `crane train --run {run_dir}` first")
-    try:
-        from ..learn.policy import load_policy
+    try:  # import_module honours sys.modules, so a test (or plugin) may stand in for the learner
+        policy_files = importlib.import_module("cranecli.learn.policy")
     except ImportError as e:
         raise CraneError(f"cannot load the policy at {run_dir}: this crane has no learner "
                          f"(cranecli.learn.policy: {e}); reinstall crane with `pip install -e .`") from None
-    return load_policy(run_dir)
+    file_error = getattr(policy_files, "PolicyFileError", CraneError)
+    try:
+        return policy_files.load_policy(run_dir)
+    except CraneError:
+        raise
+    except file_error as e:
+        raise CraneError(f"{e}: retrain it with `crane train --run {run_dir}`") from None
 
 
 @dataclass(frozen=True)
@@ -86,6 +96,17 @@ class PolicyFactory:
         return load_learned_policy(self.run_dir)
 
 
+REFERENCE_PLANNERS = ("grid",)
+
+
+def reference_planner_factory(name: str) -> PlannerFactory:
+    """The factory of a built-in planner (`crane eval --planner NAME`)."""
+    if name == "grid":
+        from .grid_planner import GridPlanner
+        return GridPlanner
+    raise CraneError(f"unknown planner {name!r}: the built-in planners are {', '.join(REFERENCE_PLANNERS)}")
+
+
 def config_digest(config: Any) -> str:
     """Short sha256 of a planner's config as canonical JSON: two evals of one policy share it."""
     text = json.dumps(config, sort_keys=True, default=str, separators=(",", ":"))
@@ -93,14 +114,18 @@ def config_digest(config: Any) -> str:
 
 
 def eval_env_config(planner: Planner, lidar_noise: float) -> EnvConfig:
-    """The env the planner is evaluated in: the one it was trained for, with the protocol's noise.
+    """The env the planner is evaluated in: the one it was trained for, under the protocol's rules.
 
     A planner may carry `env_config` (an EnvConfig or its `to_dict` form) or a `config["env"]`
-    section; else the default EnvConfig is used. The lidar noise is the protocol's, not the
-    policy's, so every compared method sees the same sensor.
+    section (a learned policy's TrainConfig has one); else the default EnvConfig is used. What
+    the planner perceives and how it moves (lidar geometry, step sizes, speed floor) stay its own;
+    what decides a trial stays the protocol's, so every compared method is judged alike: the
+    step limit (paper: 150), the safety distance, the goal tolerance and the lidar noise.
     """
-    cfg = _planner_env_config(planner)
-    return replace(cfg, lidar=replace(cfg.lidar, noise_std=float(lidar_noise)))
+    cfg, rules = _planner_env_config(planner), EnvConfig()
+    return replace(cfg, max_steps=rules.max_steps, safety_distance=rules.safety_distance,
+                   lidar=replace(cfg.lidar, noise_std=float(lidar_noise)),
+                   reward=replace(cfg.reward, goal_tolerance=rules.reward.goal_tolerance))
 
 
 def _planner_env_config(planner: Planner) -> EnvConfig:
@@ -181,7 +206,7 @@ def _score(env: Any, trial: Trial, joints: np.ndarray, clear: np.ndarray, ops: n
     speeds[1:] = np.diff(joints, axis=0) / np.asarray(env.crane.max_step)
     path = {"step": np.arange(steps + 1), "theta": joints[:, 0], "r": joints[:, 1],
             "h": joints[:, 2], "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "operation": ops,
-            "clearance": clear}
+            "clearance": clear, "decision_ms": np.concatenate([[math.nan], decide_ms])}
     path.update({name: speeds[:, i] for i, name in enumerate(SPEED_COLUMNS)})
     return TrialResult(trial, row, path)
 
@@ -210,7 +235,20 @@ class TrialRunner:
         self.env = TowerCraneEnv(world_set=load_set(job.worlds), action_mode=self.planner.action_mode,
                                  config=cfg, task_mode="set")
 
+        self._warm = False
+
+    def warm_up(self) -> None:
+        """One untimed decision first, so lazy initialisation (torch kernels, caches) is not
+        charged to the first trial's decision time. Each trial resets env and planner, so this
+        changes no result."""
+        obs, _ = self.env.reset(seed=0)
+        self.planner.reset(self.env, obs)
+        self.planner.act(obs)
+        self._warm = True
+
     def run(self, trial: Trial) -> TrialResult:
+        if not self._warm:
+            self.warm_up()
         return run_episode(self.env, self.planner, trial)
 
     def close(self) -> None:
@@ -242,11 +280,37 @@ def _single_threaded() -> Iterator[None]:
 _WORKER: TrialRunner | None = None
 
 
+@contextmanager
+def _quiet_fd1() -> Iterator[None]:
+    """Silence C-level stdout while a worker imports pybullet (it prints a banner per process)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved, devnull = os.dup(fd), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _worker_runner(job: EvalJob) -> TrialRunner:
+    _limit_threads()
+    with _quiet_fd1():
+        import pybullet  # noqa: F401  (its banner goes to /dev/null)
+    runner = TrialRunner(job)
+    _limit_threads()  # the planner may have imported torch
+    return runner
+
+
 def _init_worker(job: EvalJob) -> None:
     global _WORKER
-    _limit_threads()
-    _WORKER = TrialRunner(job)
-    _limit_threads()  # the planner may have imported torch
+    _WORKER = _worker_runner(job)
 
 
 def _run_in_worker(trial: Trial) -> TrialResult:
@@ -321,9 +385,7 @@ class _RayWorker:
     """A Ray actor body: a TrialRunner that lives as long as the evaluation."""
 
     def __init__(self, job: EvalJob):
-        _limit_threads()
-        self.runner = TrialRunner(job)
-        _limit_threads()
+        self.runner = _worker_runner(job)
 
     def run(self, trial: Trial) -> TrialResult:
         return self.runner.run(trial)
@@ -335,15 +397,17 @@ def _run_ray(job: EvalJob, trials: Sequence[Trial], workers: int, address: str |
     try:
         import ray
     except ImportError:
-        raise CraneError("the Ray backend needs Ray: install it with `pip install 'crane[ray]'` "
+        raise CraneError("the Ray backend needs Ray: install it with `pip install ray` (crane's `ray` extra) "
                          "or use --backend local") from None
     started = not ray.is_initialized()
     if started:
         try:
             if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+                ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+            else:  # workers import what this process imports (a planner of the user's own script)
+                path = os.pathsep.join(p for p in sys.path if p)
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                         logging_level=logging.WARNING, runtime_env={"env_vars": {"PYTHONPATH": path}})
         except (ConnectionError, RuntimeError, ValueError) as e:
             where = f"the Ray cluster at {address}" if address else "a local Ray"
             raise CraneError(f"cannot start {where} ({e}): check --address or use --backend local") from None
@@ -406,9 +470,19 @@ def results_tables(results: Sequence[TrialResult]) -> tuple[pa.Table, pa.Table]:
     return trials, pa.Table.from_arrays(arrays, schema=PATHS_SCHEMA)
 
 
-def summarise(trials: pa.Table) -> dict[str, Any]:
-    """Success rate, outcome counts and means: what `crane eval` prints and summary.json records."""
+def summarise(trials: pa.Table, paths: pa.Table | None = None) -> dict[str, Any]:
+    """Success rate, outcome counts and means: what `crane eval` prints and summary.json records.
+
+    The decision-time p99 is over every decision of every trial (from paths) when given.
+    """
     df = trials.to_pandas()
+    if paths is not None and paths.num_rows:
+        decisions = paths.column("decision_ms").to_numpy(zero_copy_only=False)
+        decisions = decisions[~np.isnan(decisions)]
+    else:
+        decisions = np.array([])
+    p99 = float(np.percentile(decisions, 99)) if decisions.size else float(df["decision_ms_p99"].max())
+    mean = float(decisions.mean()) if decisions.size else float(df["decision_ms_mean"].mean())
     ok = df[df["success"]]
     metrics = ("path_length", "switches", "steps", "energy", "min_clearance", "goal_error")
 
@@ -422,8 +496,8 @@ def summarise(trials: pa.Table) -> dict[str, Any]:
         "outcomes": {o: int((df["outcome"] == o).sum()) for o in OUTCOMES},
         "mean_over_successes": means(ok),
         "mean_over_all": means(df),
-        "decision_ms_mean": float(df["decision_ms_mean"].mean()),
-        "decision_ms_p99": float(df["decision_ms_p99"].max()),
+        "decision_ms_mean": mean,  # over every decision, like the p99
+        "decision_ms_p99": p99,
         "planning_ms_mean": float(df["planning_ms"].mean()),
         "success_by_world": {str(int(w)): float(g["success"].mean())
                              for w, g in df.groupby("world_id")},
@@ -435,7 +509,7 @@ def write_eval(out_dir: str | Path, results: Sequence[TrialResult],
     """Write trials.parquet, paths.parquet and summary.json into out_dir, all or nothing."""
     trials, paths = results_tables(results)
     summary = dict(summary)
-    summary["results"] = summarise(trials)
+    summary["results"] = summarise(trials, paths)
     with atomic_dir(out_dir) as tmp:
         pq.write_table(trials, tmp / TRIALS_FILE, compression="zstd")
         pq.write_table(paths, tmp / PATHS_FILE, compression="zstd")
@@ -512,7 +586,7 @@ def _summary_header(plan: EvalPlan, wall_s: float) -> dict[str, Any]:
     req, planner, cfg = plan.request, plan.planner, plan.env_config
     conf = getattr(planner, "config", {}) or {}
     inputs = {name: sha256_file(req.run_dir / name)
-              for name in (POLICY_FILE, POLICY_CONFIG) if (req.run_dir / name).is_file()}
+              for name in POLICY_INPUTS if (req.run_dir / name).is_file()}
     return {
         "created_by": req.command,
         "package_version": __version__,

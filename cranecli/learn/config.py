@@ -27,7 +27,8 @@ class NetConfig:
     strides: tuple[tuple[int, int], ...] = ((4, 2), (2, 2), (2, 2))  # -> 64 x 8 x 2 = 1024 features
     lstm_hidden: int = 256
     hidden: int = 256
-    history: int = 4  # scans the LSTM sees (current and 3 before)
+    history: int = 3  # scans the LSTM sees (current and 2 before)
+    vec_skip: bool = True  # newest state/goal features also bypass the LSTM to the heads
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class TrainConfig:
     profile: str = "default"
     seed: int = 0
     device: str = "cpu"
-    epochs: int = 20
+    epochs: int = 24
     episodes_per_epoch: int = 25
     max_steps: int = 150
     batch_size: int = 128
@@ -56,7 +57,9 @@ class TrainConfig:
     lr: float = 1e-3
     gamma: float = 0.98
     n_step: int = 3
-    polyak: float = 0.995
+    # The paper's 0.995 (profile `paper`); the default's 0.99 moves the targets twice as fast, which
+    # learned sooner on the toy task within a CPU budget (README, departures).
+    polyak: float = 0.99
     policy_delay: int = 2
     explore_noise: float = 0.1
     target_noise: float = 0.1
@@ -92,7 +95,8 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     base = TrainConfig(profile=profile)
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
-                       buffer_steps=1_000_000, eval_tasks=60, device="cuda")
+                       buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
+                       net=replace(NetConfig(), history=4))
     elif profile == "smoke":
         base = replace(base, epochs=2, episodes_per_epoch=3, max_steps=30, batch_size=16,
                        updates_per_episode=2, warmup_episodes=2, buffer_steps=5_000, eval_tasks=2,

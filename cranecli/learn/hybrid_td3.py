@@ -49,8 +49,11 @@ class HybridTD3:
         h = self.encoder.out_dim
         self.q1, self.q2 = MultiPassQ(h, n.hidden), MultiPassQ(h, n.hidden)
         self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
+        init_orthogonal(self.encoder)
+        init_orthogonal(self.q1, last_gain=1.0)
+        init_orthogonal(self.q2, last_gain=1.0)
+        init_orthogonal(self.actor, last_gain=0.01)
         for m in (self.encoder, self.q1, self.q2, self.actor):
-            init_orthogonal(m)
             m.to(self.device)
         self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
             copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))

@@ -19,26 +19,28 @@ from .config import NetConfig
 # Per-frame vector: the env's 6 state features (joints in [0, 1], previous signed motion) and 9 goal
 # features (see goal_features).
 STATE_DIM = 6
-GOAL_FEATURES = 9
+GOAL_FEATURES = 12
 
 
 def goal_features(achieved: torch.Tensor, goal: torch.Tensor, joint_low: torch.Tensor,
                   joint_span: torch.Tensor, max_step: torch.Tensor) -> torch.Tensor:
     """The goal relative to the load, coarse and fine, in joint space and in metres.
 
-    achieved (B, H, 3), goal (B, 3) -> (B, H, 9): (g - a) / joint range (coarse), clip((g - a) /
-    (5 max steps)) (fine: resolves the last few steps), and the Cartesian offset / 40 m. A relative
-    goal generalises across the site; the absolute one did not learn at all (notes/learning-probe.md).
+    achieved (B, H, 3), goal (B, 3) -> (B, H, 12): the direction of each operation toward the goal
+    (sign), clip((g - a) / (25 max steps)) (coarse), clip((g - a) / (5 max steps)) (fine: resolves the
+    last steps), and the Cartesian offset / 40 m. A relative goal generalises across the site; the
+    absolute one did not learn at all (notes/learning-probe.md).
     """
     g = goal[:, None, :].expand_as(achieved)
     d = g - achieved
-    coarse = d / joint_span
+    sign = torch.sign(d)
+    coarse = torch.clamp(d / (25.0 * max_step), -1.0, 1.0)
     fine = torch.clamp(d / (5.0 * max_step), -1.0, 1.0)
 
     def cart(j: torch.Tensor) -> torch.Tensor:
         return torch.stack([j[..., 1] * torch.cos(j[..., 0]), j[..., 1] * torch.sin(j[..., 0]), j[..., 2]], -1)
 
-    return torch.cat([coarse, fine, (cart(g) - cart(achieved)) / 40.0], dim=-1)
+    return torch.cat([sign, coarse, fine, (cart(g) - cart(achieved)) / 40.0], dim=-1)
 
 
 class LidarTrunk(nn.Module):
@@ -71,19 +73,26 @@ class LidarTrunk(nn.Module):
 
 
 class Encoder(nn.Module):
-    """Conv trunk per scan, joined with the per-frame vector, through one LSTM; returns the last output."""
+    """Conv trunk per scan, joined with the per-frame vector, through one LSTM.
+
+    Returns the LSTM's last output joined with the newest frame's vector (state and goal features):
+    the paper feeds the positions only into the LSTM, where 15 numbers meet 1024 lidar features; the
+    skip connection hands the heads the goal direction directly (a departure, measured in the README).
+    """
 
     def __init__(self, cfg: NetConfig, rows: int, cols: int, vec_dim: int):
         super().__init__()
         self.trunk = LidarTrunk(cfg, rows, cols)
         self.lstm = nn.LSTM(self.trunk.out_dim + vec_dim, cfg.lstm_hidden, batch_first=True)
-        self.out_dim = cfg.lstm_hidden
+        self.skip = cfg.vec_skip
+        self.out_dim = cfg.lstm_hidden + (vec_dim if self.skip else 0)
 
     def forward(self, lidar: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
         B, H = lidar.shape[:2]
         f = self.trunk(lidar.reshape(B * H, -1)).view(B, H, -1)
         out, _ = self.lstm(torch.cat([f, vec], dim=-1))
-        return F.relu(out[:, -1])
+        h = F.relu(out[:, -1])
+        return torch.cat([h, vec[:, -1]], dim=-1) if self.skip else h
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
@@ -121,8 +130,15 @@ class MultiPassQ(nn.Module):
         return torch.diagonal(q, dim1=1, dim2=2)  # Q_k from pass k
 
 
-def init_orthogonal(module: nn.Module, gain: float = math.sqrt(2)) -> None:
-    for m in module.modules():
-        if isinstance(m, (nn.Linear, nn.Conv2d)):
-            nn.init.orthogonal_(m.weight, gain)
-            nn.init.zeros_(m.bias)
+def init_orthogonal(module: nn.Module, gain: float = math.sqrt(2), last_gain: float | None = None) -> None:
+    """Orthogonal init (ReLU gain); the last linear layer gets `last_gain` if given.
+
+    A small last gain on the actor keeps its tanh out of saturation at the start: a saturated actor
+    gets no gradient and sticks at full speed in one direction.
+    """
+    layers = [m for m in module.modules() if isinstance(m, (nn.Linear, nn.Conv2d))]
+    for m in layers:
+        nn.init.orthogonal_(m.weight, gain)
+        nn.init.zeros_(m.bias)
+    if last_gain is not None and layers:
+        nn.init.orthogonal_(layers[-1].weight, last_gain)

@@ -106,19 +106,25 @@ class TrainState:
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, train_worlds: Any, eval_worlds: Any | None,
-                 device: str = "cpu", extra_meta: dict[str, Any] | None = None,
-                 on_episode: Callable[[dict[str, Any]], None] | None = None):
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, train_worlds: Any = None,
+                 eval_worlds: Any | None = None, device: str = "cpu",
+                 extra_meta: dict[str, Any] | None = None,
+                 on_episode: Callable[[dict[str, Any]], None] | None = None,
+                 env: TowerCraneEnv | None = None, eval_env: TowerCraneEnv | None = None):
+        """Train on `train_worlds` (a world set path or WorldSet), or on a ready `env` (any
+        TowerCraneEnv, e.g. the toy one of the tests); held-out evaluation on `eval_worlds` / `eval_env`."""
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.device = torch.device(device)
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.agent = make_agent(cfg, self.device)
-        self.env = TowerCraneEnv(world_set=train_worlds, action_mode=self.agent.action_mode,
-                                 config=cfg.env, task_mode="sample")
-        self.eval_env = (TowerCraneEnv(world_set=eval_worlds, action_mode=self.agent.action_mode,
-                                       config=cfg.env, task_mode="set") if eval_worlds is not None else None)
+        mode = self.agent.action_mode
+        self.env = env or TowerCraneEnv(world_set=train_worlds, action_mode=mode, config=cfg.env,
+                                        task_mode="sample")
+        if eval_env is None and eval_worlds is not None:
+            eval_env = TowerCraneEnv(world_set=eval_worlds, action_mode=mode, config=cfg.env, task_mode="set")
+        self.eval_env = eval_env
         n_lid = cfg.env.lidar.rows * cfg.env.lidar.columns
         self.history = History(cfg.net.history, n_lid)
         rcfg, crane = cfg.env.reward, cfg.env.crane

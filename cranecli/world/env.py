@@ -58,7 +58,8 @@ class TowerCraneEnv(gym.Env):
     def __init__(self, world_set: Any = None, worlds: Sequence[World] | None = None,
                  tasks: Sequence[Task] | None = None, action_mode: str = "hybrid",
                  config: EnvConfig | None = None, task_mode: str = "sample",
-                 gen_config: WorldGenConfig | None = None, world_seed: int = 0):
+                 gen_config: WorldGenConfig | None = None, world_seed: int = 0,
+                 scene_factory: Any = None):
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, not {action_mode!r}")
         if task_mode not in ("sample", "set"):
@@ -71,6 +72,7 @@ class TowerCraneEnv(gym.Env):
         self.worlds, self.tasks = self._resolve_worlds(world_set, worlds, tasks, world_seed)
         self._world_index = {w.world_id: i for i, w in enumerate(self.worlds)}
         self._scenes: dict[int, Scene] = {}
+        self._scene_factory = scene_factory or Scene  # the pybullet site; tests may pass another
         self._sweeps: dict[int, Any] = {}
 
         lid = self.cfg.lidar
@@ -108,7 +110,7 @@ class TowerCraneEnv(gym.Env):
 
     def _scene_for(self, world: World) -> Scene:
         if world.world_id not in self._scenes:
-            self._scenes[world.world_id] = Scene(world, self.cfg)
+            self._scenes[world.world_id] = self._scene_factory(world, self.cfg)
         return self._scenes[world.world_id]
 
     # ----------------------------------------------------------------- gym API

@@ -1,0 +1,147 @@
+"""Continuous TD3 (the paper's second baseline): the three operations move at once, Box(-1, 1, (3,)).
+
+Same observation, encoder, trainer, replay and budget as the hybrid agent, so the comparison isolates
+the action space. Networks: one encoder (conv trunk on each scan + LSTM over the history, joined with
+the newest state and goal features) shared by twin critics Q1, Q2, each an MLP on [h, x] giving one Q
+value; an actor head on h giving the three speeds through tanh. As in hybrid_td3, the encoder learns
+from the critic loss only and the actor reads its features detached (DrQ / SAC-AE style: one
+conv+LSTM pass per sample; a departure from the paper, where actor and critic have their own trunks).
+
+Acting: x = actor(h), plus Gaussian noise cfg.explore_noise while exploring, clipped to [-1, 1]. The
+env moves each operation by x_i of its max step (|x_i| <= moving_threshold counts as not moving).
+There is no speed floor here: the original TD3 action space has none. The actor's last layer starts
+small (gain 0.01) so its tanh is not saturated at the start; random warm-up episodes (uniform in
+[-1, 1]^3) fill the replay before the near-zero initial actor acts.
+
+Learning (Fujimoto et al. 2018): target y = r^(n) + gamma^n min(Q1', Q2')(s', clip(actor'(s') + eps)),
+eps ~ clip(N(0, target_noise), +-target_noise_clip) (target policy smoothing); the actor
+(loss -Q1(s, actor(s))) and all target networks (polyak cfg.polyak) update every cfg.policy_delay
+critic updates. Stored action: the executed x (3 floats).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .common import Inputs, finite_or_raise, soft_update
+from .config import TrainConfig
+from .networks import Encoder, init_orthogonal, mlp
+
+
+class TwinQ(nn.Module):
+    """Q(s, x) from the encoder features h and the action x: one value."""
+
+    def __init__(self, in_dim: int, hidden: int, action_dim: int = 3):
+        super().__init__()
+        self.net = mlp([in_dim + action_dim, hidden, hidden, 1])
+
+    def forward(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """h (B, in), x (B, 3) -> (B,)."""
+        return self.net(torch.cat([h, x], dim=-1)).squeeze(-1)
+
+
+class TD3:
+    name = "td3"
+    action_mode = "continuous"
+    action_dim = 3
+
+    def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):
+        self.cfg, self.device = cfg, torch.device(device)
+        env = cfg.env
+        self.inputs = Inputs(env, self.device)
+        n = cfg.net
+        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)
+        h = self.encoder.out_dim
+        self.q1, self.q2 = TwinQ(h, n.hidden), TwinQ(h, n.hidden)
+        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
+        init_orthogonal(self.encoder)
+        init_orthogonal(self.q1, last_gain=1.0)
+        init_orthogonal(self.q2, last_gain=1.0)
+        init_orthogonal(self.actor, last_gain=0.01)
+        for m in (self.encoder, self.q1, self.q2, self.actor):
+            m.to(self.device)
+        self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
+            copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))
+        critic_params = [*self.encoder.parameters(), *self.q1.parameters(), *self.q2.parameters()]
+        self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.updates = 0
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def act(self, lidar, state, achieved, goal, explore: bool, rng: np.random.Generator,
+            epsilon: float = 0.0):
+        """One decision from a history window (H, ...) and the goal: (env action, stored action).
+
+        `epsilon` is accepted for the trainer's common call and unused: exploration is Gaussian noise.
+        """
+        lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
+        x = self.actor(self.encoder(lid, vec))[0]
+        if explore:
+            x = (x + torch.as_tensor(rng.normal(0.0, self.cfg.explore_noise, 3), dtype=torch.float32,
+                                     device=self.device)).clamp(-1, 1)
+        xs = x.cpu().numpy().astype(np.float32)
+        return xs, xs.copy()
+
+    def random_action(self, rng: np.random.Generator):
+        x = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+        return x, x.copy()
+
+    # ------------------------------------------------------------------ learning
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        cfg = self.cfg
+        lid, vec = self.inputs.batch(batch, "obs_")
+        nlid, nvec = self.inputs.batch(batch, "next_")
+        x = torch.as_tensor(batch["action"], dtype=torch.float32, device=self.device)
+        r = torch.as_tensor(batch["reward"], dtype=torch.float32, device=self.device)
+        disc = torch.as_tensor(batch["discount"], dtype=torch.float32, device=self.device)
+
+        with torch.no_grad():
+            hn = self.encoder_t(nlid, nvec)
+            un = self.actor_t(hn)
+            noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            xn = (un + noise).clamp(-1, 1)
+            y = r + disc * torch.min(self.q1_t(hn, xn), self.q2_t(hn, xn))
+
+        h = self.encoder(lid, vec)
+        q1, q2 = self.q1(h, x), self.q2(h, x)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_([p for g in self.critic_opt.param_groups for p in g["params"]], cfg.grad_clip)
+        self.critic_opt.step()
+        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
+
+        self.updates += 1
+        if self.updates % cfg.policy_delay == 0:
+            hd = h.detach()
+            actor_loss = -self.q1(hd, self.actor(hd)).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+            self.actor_opt.step()
+            out["actor_loss"] = float(actor_loss.item())
+            self.update_targets()
+        return finite_or_raise(out)
+
+    def update_targets(self) -> None:
+        for t, s in ((self.encoder_t, self.encoder), (self.q1_t, self.q1), (self.q2_t, self.q2),
+                     (self.actor_t, self.actor)):
+            soft_update(t, s, self.cfg.polyak)
+
+    # ------------------------------------------------------------------ state
+    def modules(self) -> dict[str, nn.Module]:
+        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor,
+                "encoder_t": self.encoder_t, "q1_t": self.q1_t, "q2_t": self.q2_t, "actor_t": self.actor_t}
+
+    def policy_modules(self) -> dict[str, nn.Module]:
+        """What acting needs: the encoder and the actor (the critics are not used to act)."""
+        return {"encoder": self.encoder, "actor": self.actor}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"critic": self.critic_opt, "actor": self.actor_opt}
