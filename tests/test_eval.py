@@ -157,13 +157,15 @@ def test_every_method_meets_the_same_situations(worlds):
     recs = [Recorder(GreedyPlanner()), Recorder(RandomPlanner())]
     for rec in recs:
         run_trials(EvalJob(lambda: rec, noisy, lidar_noise=0.05), trials, planner=rec)
-    for a, b in zip(*(r.seen for r in recs)):
+    seen = [r.seen[1:] for r in recs]  # the first reset is the runner's untimed warm-up
+    assert [(w, k) for w, k, _, _ in seen[0]] == [(t.world_id, t.task_id) for t in trials]
+    for a, b in zip(*seen):
         assert a[:2] == b[:2]
         np.testing.assert_array_equal(a[2], b[2])
         np.testing.assert_array_equal(a[3], b[3])
     # ...and the noise really differs between repeats of one lift
-    rep = {(w, k): obs for w, k, _, obs in recs[0].seen[:6]}
-    assert all(not np.array_equal(rep[(w, k)], obs) for w, k, _, obs in recs[0].seen[6:8])
+    rep = {(w, k): obs for w, k, _, obs in seen[0][:6]}
+    assert all(not np.array_equal(rep[(w, k)], obs) for w, k, _, obs in seen[0][6:8])
 
 
 # --------------------------------------------------------------------------- determinism

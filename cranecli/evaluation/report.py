@@ -273,6 +273,7 @@ def write_report(runs: Sequence[RunEval], out_dir: str | Path,
 # Figures are drawn on matplotlib Figure objects (no pyplot state, no display: Agg only).
 
 METRICS_FILE = "metrics.parquet"
+EVALS_FILE = "evals.parquet"
 SIDE_VIEW_REACH = 3.0  # metres: the side view shows obstacles whose footprint is this close to a path
 _SPLIT_COLUMNS = ("kind", "split", "phase", "mode", "stage")
 _EVAL_FLAGS = ("eval", "is_eval")
@@ -304,6 +305,8 @@ def _her_label(run_dir: Path) -> str:
         conf = json.loads((run_dir / "config.json").read_text())
     except (OSError, ValueError):
         return ""
+    if isinstance(conf, dict) and isinstance(conf.get("config"), dict):  # crane train's config.json
+        conf = conf["config"]
     her = conf.get("her") if isinstance(conf, dict) else None
     if isinstance(her, dict):
         her = her.get("strategy")
@@ -327,6 +330,15 @@ def learning_curves(runs: Sequence[RunEval], path: Path) -> str | None:
             per_epoch = g.groupby("epoch")["success"].mean()
             if len(per_epoch):
                 curves.append((f"{r.label}{_her_label(r.run_dir)}", split, per_epoch, len(curves)))
+        epath = r.run_dir / EVALS_FILE  # crane train's per-epoch held-out evaluation
+        if epath.is_file():
+            try:
+                ev = pd.read_parquet(epath)
+            except Exception:
+                ev = None
+            if ev is not None and {"epoch", "eval_success"} <= set(ev.columns):
+                curves.append((f"{r.label}{_her_label(r.run_dir)}", "held-out",
+                               ev.set_index("epoch")["eval_success"], len(curves)))
     if not curves:
         return f"no run has a readable {METRICS_FILE} with epoch and success columns"
     fig, axes = _figure(1, 1, (7, 4.5))

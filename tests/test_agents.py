@@ -1,0 +1,265 @@
+"""The three agents behind the trainer's interface: actions, target updates, learning steps, files.
+
+Each runs on the numpy toy crane (4 x 32 lidar) with the smoke profile's tiny networks.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from cranecli.learn.agents import make_agent
+from cranecli.learn.config import profile_config
+from cranecli.learn.history import History
+from cranecli.learn.policy import load_agent, save_policy
+from cranecli.learn.replay import EpisodeReplay
+from cranecli.learn.trainer import Trainer, run_episode
+from cranecli.world.reward import is_success, reward as reward_fn
+from cranecli.world.toy import make_toy_env, toy_config
+
+ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
+MAX_STEPS = 30
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def small_cfg(algo: str, **kw):
+    kw.setdefault("torch_threads", 1)  # the Trainer sets it: 2 threads on a busy 2-core box crawl
+    return profile_config("smoke", algo=algo, env=toy_config(MAX_STEPS), **kw)
+
+
+def new_agent(algo: str, seed: int = 0, **kw):
+    torch.manual_seed(seed)
+    return make_agent(small_cfg(algo, **kw))
+
+
+def history_for(agent) -> History:
+    env = agent.cfg.env
+    return History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
+
+
+def fixed_batch(agent, size: int = 64, episodes: int = 4) -> dict[str, np.ndarray]:
+    """One batch drawn from a replay of a few toy episodes (random actions, then the agent's)."""
+    cfg = agent.cfg
+    env = make_toy_env(agent.action_mode, max_steps=MAX_STEPS)
+    hist = history_for(agent)
+    rcfg, crane = cfg.env.reward, cfg.env.crane
+    replay = EpisodeReplay(5_000, hist.n_lidar, 6, agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
+                           cfg.n_step, reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
+                           success_fn=lambda a, g: is_success(a, g, rcfg), seed=0)
+    rng = np.random.default_rng(0)
+    for i in range(episodes):
+        res = run_episode(env, agent, hist, rng, seed=i, explore=True, random_actions=i < episodes - 1,
+                          epsilon=0.3)
+        assert res.episode.action.shape[1] == agent.action_dim
+        replay.add(res.episode)
+    env.close()
+    return replay.sample(size)
+
+
+@pytest.fixture(scope="module", params=ALGOS)
+def algo(request):
+    return request.param
+
+
+# ---------------------------------------------------------------------- acting
+def test_actions_lie_in_the_env_action_space(algo):
+    agent = new_agent(algo)
+    env = make_toy_env(agent.action_mode, max_steps=MAX_STEPS)
+    assert env.action_mode == agent.action_mode
+    hist = history_for(agent)
+    obs, _ = env.reset(seed=1)
+    hist.reset(obs)
+    rng = np.random.default_rng(0)
+    for i in range(12):
+        if i % 3 == 0:
+            action, stored = agent.random_action(rng)
+        else:
+            action, stored = agent.act(*hist.window(), explore=i % 3 == 1, rng=rng, epsilon=0.5)
+        assert env.action_space.contains(action), (algo, action)
+        assert isinstance(stored, np.ndarray) and stored.dtype == np.float32
+        assert stored.shape == (agent.action_dim,)
+        obs, _, term, trunc, _ = env.step(action)
+        hist.push(obs)
+        if term or trunc:
+            obs, _ = env.reset(seed=i)
+            hist.reset(obs)
+    env.close()
+
+
+def test_greedy_acting_is_deterministic_and_exploring_is_not(algo):
+    agent = new_agent(algo)
+    env = make_toy_env(agent.action_mode, max_steps=MAX_STEPS)
+    hist = history_for(agent)
+    obs, _ = env.reset(seed=2)
+    hist.reset(obs)
+    win = hist.window()
+    greedy = [agent.act(*win, explore=False, rng=np.random.default_rng(i), epsilon=1.0)[1] for i in range(5)]
+    assert all(np.array_equal(greedy[0], g) for g in greedy)
+    explored = np.array([agent.act(*win, explore=True, rng=np.random.default_rng(i), epsilon=1.0)[1]
+                         for i in range(30)])
+    assert len(np.unique(explored, axis=0)) > 1
+    env.close()
+
+
+def test_random_actions_cover_the_space():
+    rng = np.random.default_rng(0)
+    td3 = new_agent("td3")
+    xs = np.array([td3.random_action(rng)[1] for _ in range(500)])
+    assert xs.min() < -0.9 and xs.max() > 0.9 and abs(xs.mean()) < 0.1
+    dqn = new_agent("dueling-dqn")
+    ks = np.array([dqn.random_action(rng)[0] for _ in range(500)])
+    assert set(ks.tolist()) == set(range(10))
+
+
+def test_dqn_epsilon_zero_is_greedy():
+    agent = new_agent("dueling-dqn")
+    env = make_toy_env("discrete", max_steps=MAX_STEPS)
+    hist = history_for(agent)
+    obs, _ = env.reset(seed=3)
+    hist.reset(obs)
+    win = hist.window()
+    greedy, _ = agent.act(*win, explore=False, rng=np.random.default_rng(0))
+    for i in range(10):
+        a, _ = agent.act(*win, explore=True, rng=np.random.default_rng(i), epsilon=0.0)
+        assert a == greedy
+    env.close()
+
+
+# ---------------------------------------------------------------------- learning
+def _target_pairs(agent):
+    mods = agent.modules()
+    pairs = [(mods[k], mods[k[:-2]]) for k in mods if k.endswith("_t")]
+    assert pairs and len(pairs) * 2 == len(mods)
+    return pairs
+
+
+def test_target_networks_move_toward_online_by_polyak(algo):
+    agent = new_agent(algo)
+    batch = fixed_batch(agent)
+    polyak = agent.cfg.polyak
+    moved = 0
+    for _ in range(agent.cfg.policy_delay):
+        before = [[p.detach().clone() for p in t.parameters()] for t, _ in _target_pairs(agent)]
+        agent.update(batch)
+        changed = any(not torch.equal(b, p) for bs, (t, _) in zip(before, _target_pairs(agent))
+                      for b, p in zip(bs, t.parameters()))
+        if not changed:
+            continue
+        moved += 1
+        for bs, (t, s) in zip(before, _target_pairs(agent)):
+            gap_before = gap_after = 0.0
+            for b, pt, ps in zip(bs, t.parameters(), s.parameters()):
+                torch.testing.assert_close(pt, polyak * b + (1 - polyak) * ps, atol=1e-6, rtol=1e-5)
+                gap_before += float((b - ps).detach().abs().sum())
+                gap_after += float((pt - ps).detach().abs().sum())
+            assert gap_after < gap_before  # toward the online net ...
+            assert gap_after > 0.5 * gap_before  # ... and not all the way
+    assert moved >= 1
+    # Targets never take gradients.
+    assert all(not p.requires_grad for t, _ in _target_pairs(agent) for p in t.parameters())
+
+
+def test_updates_lower_the_td_loss_on_a_fixed_batch(algo):
+    agent = new_agent(algo, lr=1e-2, target_noise=0.0)
+    batch = fixed_batch(agent, size=128)
+    losses = [agent.update(batch)["critic_loss"] for _ in range(25)]
+    assert agent.updates == 25
+    assert all(np.isfinite(losses))
+    assert np.mean(losses[-3:]) < 0.6 * losses[0], losses
+
+
+def test_update_returns_finite_float_losses(algo):
+    agent = new_agent(algo)
+    batch = fixed_batch(agent)
+    for _ in range(2):
+        out = agent.update(batch)
+    assert "critic_loss" in out
+    assert all(isinstance(v, float) and np.isfinite(v) for v in out.values())
+    batch["reward"] = batch["reward"] * np.nan
+    with pytest.raises(FloatingPointError):
+        agent.update(batch)
+
+
+# ---------------------------------------------------------------------- files
+def _windows(agent, n: int = 6):
+    env = make_toy_env(agent.action_mode, max_steps=MAX_STEPS)
+    hist = history_for(agent)
+    obs, _ = env.reset(seed=4)
+    hist.reset(obs)
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(n):
+        out.append(tuple(np.copy(x) for x in hist.window()))
+        a, _ = agent.random_action(rng)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break
+        hist.push(obs)
+    env.close()
+    return out
+
+
+def test_policy_file_round_trip_gives_identical_actions(algo, tmp_path):
+    agent = new_agent(algo)
+    batch = fixed_batch(agent)
+    for _ in range(3):
+        agent.update(batch)  # weights that differ from any fresh init
+    save_policy(agent, tmp_path)
+    reloaded, meta = load_agent(tmp_path)
+    assert meta["algo"] == algo and reloaded.name == algo
+    rng = np.random.default_rng(0)
+    for win in _windows(agent):
+        _, s1 = agent.act(*win, explore=False, rng=rng)
+        _, s2 = reloaded.act(*win, explore=False, rng=rng)
+        np.testing.assert_array_equal(s1, s2)
+
+
+def test_checkpoint_state_round_trips(algo):
+    agent = new_agent(algo)
+    batch = fixed_batch(agent)
+    for _ in range(3):
+        agent.update(batch)
+    buf = io.BytesIO()
+    torch.save({**{f"module.{k}": m.state_dict() for k, m in agent.modules().items()},
+                **{f"optim.{k}": o.state_dict() for k, o in agent.optimizers().items()}}, buf)
+    buf.seek(0)
+    blob = torch.load(buf, weights_only=True)
+    other = new_agent(algo, seed=1)
+    for k, m in other.modules().items():
+        m.load_state_dict(blob[f"module.{k}"])
+    for k, o in other.optimizers().items():
+        o.load_state_dict(blob[f"optim.{k}"])
+    other.updates = agent.updates
+    for (k, m), (_, m2) in zip(agent.modules().items(), other.modules().items()):
+        for (n, a), (_, b) in zip(m.state_dict().items(), m2.state_dict().items()):
+            assert torch.equal(a, b), (k, n)
+    # The restored agent continues exactly like the original (optimiser moments included).
+    torch.manual_seed(7)
+    l1 = agent.update(batch)
+    torch.manual_seed(7)
+    l2 = other.update(batch)
+    assert l1 == l2
+    for m, m2 in zip(agent.modules().values(), other.modules().values()):
+        for a, b in zip(m.parameters(), m2.parameters()):
+            assert torch.equal(a, b)
+
+
+def test_trainer_runs_each_agent_on_the_toy(algo, tmp_path):
+    cfg = small_cfg(algo)
+    mode = make_agent(cfg).action_mode
+    tr = Trainer(cfg, tmp_path, env=make_toy_env(mode, max_steps=MAX_STEPS),
+                 eval_env=make_toy_env(mode, held_out=2, max_steps=MAX_STEPS))
+    st = tr.run()
+    tr.close()
+    assert st.episode == cfg.total_episodes and len(st.evals) == cfg.epochs
+    assert (tmp_path / "policy.safetensors").exists() and (tmp_path / "checkpoints" / "last").exists()

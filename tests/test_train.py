@@ -1,0 +1,128 @@
+"""`crane train`: smoke runs, artifacts that load back, exact resume, NaN stop, bad inputs."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from safetensors.torch import load_file
+from typer.testing import CliRunner
+
+from cranecli.cli import app
+from cranecli.learn.config import profile_config
+from cranecli.learn.policy import load_agent, load_policy
+from cranecli.learn.run import prepare_run
+from cranecli.learn.trainer import Trainer, TrainingDiverged
+
+runner = CliRunner()
+
+
+def smoke(tiny_set, run: Path, *extra: str):
+    return runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(tiny_set / "train"),
+                               "--eval-worlds", str(tiny_set / "test"), "--run", str(run), *extra])
+
+
+def test_smoke_run_writes_artifacts_that_load_back(tiny_set, tmp_path):
+    run = tmp_path / "run"
+    res = smoke(tiny_set, run)
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["config"]["profile"] == "smoke" and cfg["seed"] == 0
+    assert cfg["train_worlds"]["digest"]
+    m = pq.read_table(run / "metrics.parquet").to_pandas()
+    assert len(m) == 6 and {"epoch", "episode", "world_id", "task_id", "return", "success", "outcome",
+                            "steps", "switches", "critic_loss", "actor_loss", "wall_s"} <= set(m.columns)
+    ev = pq.read_table(run / "evals.parquet").to_pandas()
+    assert list(ev["epoch"]) == [0, 1] and "eval_success" in ev
+    planner = load_policy(run)
+    assert planner.name == "hybrid-td3" and planner.action_mode == "hybrid"
+    meta = load_file(str(run / "policy.safetensors"))
+    assert all(isinstance(v, torch.Tensor) for v in meta.values())
+    assert (run / "checkpoints" / "last" / "state.json").exists()
+
+
+def _weights(agent):
+    return {f"{n}.{k}": v.clone() for n, m in agent.modules().items() for k, v in m.state_dict().items()}
+
+
+def test_resume_after_a_kill_gives_the_same_final_weights(tiny_set, tmp_path):
+    cfg = profile_config("smoke")
+    full = prepare_run(cfg, tmp_path / "a", tiny_set / "train", tiny_set / "test", False, False, "test")
+    full.run()
+    want = _weights(full.agent)
+    full.close()
+
+    part = prepare_run(cfg, tmp_path / "b", tiny_set / "train", tiny_set / "test", False, False, "test")
+    part.run(stop_after_episodes=4)  # "killed" mid-epoch 1: the checkpoint is from episode 3
+    part.close()
+    resumed = prepare_run(cfg, tmp_path / "b", tiny_set / "train", tiny_set / "test", True, False, "test")
+    assert resumed.state.episode == 3 and resumed.epsilon() == full.cfg.epsilon_start + \
+        (3 / cfg.epsilon_decay_episodes) * (cfg.epsilon_end - cfg.epsilon_start)
+    resumed.run()
+    got = _weights(resumed.agent)
+    resumed.close()
+    assert want.keys() == got.keys()
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], rtol=0, atol=0, msg=k)
+    a = pq.read_table(tmp_path / "a" / "metrics.parquet").to_pandas().drop(columns=["wall_s"])
+    b = pq.read_table(tmp_path / "b" / "metrics.parquet").to_pandas().drop(columns=["wall_s"])
+    assert a.equals(b)
+
+
+def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tiny_set, tmp_path):
+    cfg = profile_config("smoke")
+    tr = prepare_run(cfg, tmp_path / "r", tiny_set / "train", tiny_set / "test", False, False, "test")
+    tr.run(stop_after_episodes=3)  # epoch 0 done: checkpoint at episode 3
+    before = (tmp_path / "r" / "checkpoints" / "last" / "state.json").read_text()
+    with torch.no_grad():
+        for p in tr.agent.q1.parameters():
+            p.fill_(float("nan"))
+    with pytest.raises(TrainingDiverged, match="diverged"):
+        tr.run()
+    assert (tmp_path / "r" / "checkpoints" / "last" / "state.json").read_text() == before
+    tr.close()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--algo", "ppo"], "unknown algorithm"),
+    (["--her", "sometimes"], "unknown HER strategy"),
+    (["--profile", "huge"], "unknown profile"),
+])
+def test_bad_options_give_one_clear_error(tiny_set, tmp_path, args, message):
+    run = tmp_path / "bad"
+    res = smoke(tiny_set, run, *args)
+    assert res.exit_code != 0
+    assert message in res.output and "Traceback" not in res.output
+    assert not run.exists()
+
+
+def test_missing_worlds_and_existing_run_are_clear_errors(tiny_set, tmp_path):
+    res = runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(tmp_path / "nowhere"),
+                              "--run", str(tmp_path / "r")])
+    assert res.exit_code != 0 and "crane gen-worlds" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "r").exists()
+    run = tmp_path / "r2"
+    assert smoke(tiny_set, run).exit_code == 0
+    res = smoke(tiny_set, run)
+    assert res.exit_code != 0 and "--resume" in res.output
+    res = smoke(tiny_set, tmp_path / "r3", "--resume")
+    assert res.exit_code != 0 and "nothing to resume" in res.output
+
+
+def test_saved_policy_reproduces_actions(tiny_set, tmp_path):
+    run = tmp_path / "run"
+    assert smoke(tiny_set, run).exit_code == 0
+    a1, _ = load_agent(run)
+    a2, _ = load_agent(run)
+    rng = np.random.default_rng(0)
+    H = a1.cfg.net.history
+    win = (rng.random((H, 2048)).astype(np.float32), rng.random((H, 6)).astype(np.float32),
+           np.tile([1.0, 20.0, 5.0], (H, 1)).astype(np.float32), np.array([2.0, 30.0, 3.0], np.float32))
+    x1, s1 = a1.act(*win, explore=False, rng=rng)
+    x2, s2 = a2.act(*win, explore=False, rng=rng)
+    np.testing.assert_array_equal(s1, s2)
