@@ -54,10 +54,18 @@ def bench_env(world_set: str | None = None, steps: int = 1500, repeats: int = 3,
     return out
 
 
-def pin_one_core() -> None:
-    """Run on one core (Linux), so the figure is per core, not per machine."""
+def pin_one_core() -> set[int] | None:
+    """Run on one core (Linux), so the figure is per core, not per machine; returns the old set."""
     if hasattr(os, "sched_setaffinity"):
         try:
-            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+            old = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {sorted(old)[0]})
+            return old
         except OSError:
             pass
+    return None
+
+
+def restore_cores(old: set[int] | None) -> None:
+    if old and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, old)

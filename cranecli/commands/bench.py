@@ -17,18 +17,19 @@ def bench(
     steps: int = typer.Option(1500, min=10, help="Environment steps per repeat."),
     repeats: int = typer.Option(3, min=1, help="Repeats; medians are reported."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    learn: bool = typer.Option(True, help="Also time policy decisions and training updates (default profile)."),
 ) -> None:
-    """Time env steps (full 128 x 16 lidar, 18 obstacles), lidar scans, clearance checks, on one core."""
-    from ..benchmarks import bench_env, pin_one_core
+    """Time env steps (full 128 x 16 lidar, 18 obstacles), lidar scans and clearance checks on one
+    core; policy decision time (batch 1, one thread), training update time (default profile) and
+    replay bytes per stored step."""
+    from ..benchmarks import bench_env, pin_one_core, restore_cores
 
-    pin_one_core()
+    cores = pin_one_core()  # env and decision figures are per core
     res = bench_env(str(worlds) if worlds else None, steps=steps, repeats=repeats)
-    try:
+    if learn:
         from ..learn.bench import bench_learn
-    except ImportError:
-        pass
-    else:
-        res.update(bench_learn(repeats=repeats))
+
+        res.update(bench_learn(repeats=repeats, pinned=lambda: restore_cores(cores)))
     if as_json:
         print(json.dumps(res, sort_keys=True))
         return

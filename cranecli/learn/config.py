@@ -100,6 +100,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     elif profile == "smoke":
         base = replace(base, epochs=2, episodes_per_epoch=3, max_steps=30, batch_size=16,
                        updates_per_episode=2, warmup_episodes=2, buffer_steps=5_000, eval_tasks=2,
+                       torch_threads=1,
                        epsilon_decay_episodes=4,
                        net=NetConfig(channels=(4, 8, 8), lstm_hidden=32, hidden=32, history=2),
                        env=replace(EnvConfig(), max_steps=30))

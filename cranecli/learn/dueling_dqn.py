@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..world.env import DISCRETE_ACTIONS
-from .common import Inputs, finite_or_raise, soft_update
+from .common import Inputs, adam, finite_or_raise, soft_update
 from .config import NetConfig, TrainConfig
 from .networks import Encoder, init_orthogonal, mlp
 
@@ -138,7 +138,7 @@ class DuelingDQN:
         for m in (self.encoder, self.q):
             m.to(self.device)
         self.encoder_t, self.q_t = (copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q))
-        self.opt = torch.optim.Adam([*self.encoder.parameters(), *self.q.parameters()], lr=cfg.lr)
+        self.opt = adam([*self.encoder.parameters(), *self.q.parameters()], cfg.lr)
         self.updates = 0
 
     # ------------------------------------------------------------------ acting

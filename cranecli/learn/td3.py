@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import Inputs, finite_or_raise, soft_update
+from .common import Inputs, adam, finite_or_raise, soft_update
 from .config import TrainConfig
 from .networks import Encoder, init_orthogonal, mlp
 
@@ -68,8 +68,8 @@ class TD3:
         self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
             copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))
         critic_params = [*self.encoder.parameters(), *self.q1.parameters(), *self.q2.parameters()]
-        self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.critic_opt = adam(critic_params, cfg.lr)
+        self.actor_opt = adam(self.actor.parameters(), cfg.lr)
         self.updates = 0
 
     # ------------------------------------------------------------------ acting

@@ -137,6 +137,7 @@ class Trainer:
         self.extra_meta = extra_meta or {}
         self.on_episode = on_episode
         self.eval_plan = self._eval_plan()
+        self.last_update_s = 0.0
 
     # ------------------------------------------------------------------ the loop
     def run(self, stop_after_episodes: int | None = None) -> TrainState:
@@ -146,6 +147,7 @@ class Trainer:
         while st.episode < cfg.total_episodes:
             t0 = time.perf_counter()
             res = self._collect()
+            collect_s = time.perf_counter() - t0
             self.replay.add(res.episode)
             losses = self._optimise()
             st.wall += time.perf_counter() - t0
@@ -154,6 +156,7 @@ class Trainer:
                    "success": res.success, "outcome": res.outcome, "steps": res.steps,
                    "switches": res.switches, "critic_loss": losses.get("critic_loss", np.nan),
                    "actor_loss": losses.get("actor_loss", np.nan), "epsilon": self.epsilon(),
+                   "collect_s": collect_s, "update_s": self.last_update_s if losses else 0.0,
                    "wall_s": st.wall}
             st.metrics.append(row)
             st.episode += 1
@@ -173,6 +176,8 @@ class Trainer:
         return linear_schedule(c.epsilon_start, c.epsilon_end, c.epsilon_decay_episodes, self.state.episode)
 
     def _collect(self) -> EpisodeResult:
+        # Acting is batch 1: one thread is fastest, and extra threads spin against the env.
+        torch.set_num_threads(1)
         seed = int(self.rng.integers(2**31 - 1))
         warm = self.state.episode < self.cfg.warmup_episodes
         return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
@@ -182,7 +187,9 @@ class Trainer:
         if self.replay.n_transitions < self.cfg.batch_size:
             return {}
         self.replay.epoch = self.state.episode // self.cfg.episodes_per_epoch
+        torch.set_num_threads(self.cfg.torch_threads)
         sums: dict[str, list[float]] = {}
+        t0 = time.perf_counter()
         for _ in range(self.cfg.updates_per_episode):
             try:
                 out = self.agent.update(self.replay.sample(self.cfg.batch_size))
@@ -192,6 +199,7 @@ class Trainer:
                     f"is kept in {self.run_dir / 'checkpoints' / 'last'}") from None
             for k, v in out.items():
                 sums.setdefault(k, []).append(v)
+        self.last_update_s = time.perf_counter() - t0
         return {k: float(np.mean(v)) for k, v in sums.items()}
 
     # ------------------------------------------------------------------ evaluation
@@ -218,6 +226,7 @@ class Trainer:
     def evaluate(self) -> dict[str, float]:
         if not self.eval_plan:
             return {}
+        torch.set_num_threads(1)
         outcomes, rets, steps = [], [], []
         rng = np.random.default_rng(0)  # not used by a deterministic policy
         for p in self.eval_plan:

@@ -1,0 +1,74 @@
+"""Learning figures for `crane bench`: decision time, update time, replay bytes per step.
+
+Decision time: one deterministic action from a history window, batch 1, one thread (the planner's
+per-step cost on one CPU core). Update time: one optimisation step of the default profile's hybrid
+agent on a full-size batch (every network and the replay sampling included).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from ..world.reward import is_success, reward
+from .agents import make_agent
+from .config import profile_config
+from .replay import Episode, EpisodeReplay
+
+
+def _replay_for(cfg, agent, rng: np.random.Generator) -> EpisodeReplay:
+    env = cfg.env
+    n = env.lidar.rows * env.lidar.columns
+    rb = EpisodeReplay(20_000, n, 6, agent.action_dim, cfg.net.history, cfg.her, cfg.gamma, cfg.n_step,
+                       lambda a, g, p, c, cost: reward(a, g, p, c, cost, env.reward, env.crane),
+                       lambda a, g: is_success(a, g, env.reward), seed=0)
+    for _ in range(20):
+        T = 100
+        ach = np.c_[rng.uniform(0, 3, T + 1), rng.uniform(0, 40, T + 1), rng.uniform(0, 40, T + 1)]
+        act = np.c_[rng.integers(0, 3, T), rng.uniform(-1, 1, (T, 3))][:, : agent.action_dim]
+        rb.add(Episode(rng.random((T + 1, n)), rng.random((T + 1, 6)).astype(np.float32), ach.astype(np.float32),
+                       ach[-1].astype(np.float32), act.astype(np.float32), np.zeros(T, bool),
+                       np.full(T, 0.05, np.float32)))
+    return rb
+
+
+def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict[str, float]:
+    """Decision time (one thread) first; then `pinned()` (if given) releases a one-core pin, and the
+    update runs with the profile's torch threads."""
+    cfg = profile_config("default", algo=algo)
+    rng = np.random.default_rng(0)
+    threads = torch.get_num_threads()
+    agent = make_agent(cfg, "cpu")
+    rb = _replay_for(cfg, agent, rng)
+    H, n = cfg.net.history, cfg.env.lidar.rows * cfg.env.lidar.columns
+    win = (rng.random((H, n)).astype(np.float32), rng.random((H, 6)).astype(np.float32),
+           np.tile([1.0, 20.0, 5.0], (H, 1)).astype(np.float32), np.array([2.0, 30.0, 3.0], np.float32))
+
+    torch.set_num_threads(1)
+    for _ in range(20):
+        agent.act(*win, explore=False, rng=rng)
+    decisions = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(200):
+            agent.act(*win, explore=False, rng=rng)
+        decisions.append((time.perf_counter() - t) / 200 * 1e3)
+
+    if pinned is not None:
+        pinned()
+    torch.set_num_threads(cfg.torch_threads)
+    for _ in range(3):
+        agent.update(rb.sample(cfg.batch_size))
+    updates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(10):
+            agent.update(rb.sample(cfg.batch_size))
+        updates.append((time.perf_counter() - t) / 10 * 1e3)
+    torch.set_num_threads(threads)
+    return {"decision_ms": statistics.median(decisions), "update_ms": statistics.median(updates),
+            "update_batch": float(cfg.batch_size), "update_threads": float(cfg.torch_threads),
+            "replay_bytes_per_step": rb.bytes_per_step()}
