@@ -11,7 +11,6 @@ import statistics
 import time
 from typing import Callable
 
-import numpy as np
 
 from .world.config import EnvConfig
 from .world.env import TowerCraneEnv

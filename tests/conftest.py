@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cranecli.world.model import Task, World
+from cranecli.world.model import World
 
 
 def make_world(centres, half_extents, dynamic=None, directions=None, lengths=None, speeds=None,
@@ -45,3 +45,12 @@ def tiny_set(tmp_path_factory):
                                    "--test", "2", "--tasks", "4"])
     assert res.exit_code == 0, res.output
     return out
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """Tests are small: one thread is fastest and keeps a 2-core CI machine responsive."""
+    import torch
+
+    torch.set_num_threads(1)
+    yield

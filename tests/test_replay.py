@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from cranecli.learn.config import HERConfig
 from cranecli.learn.replay import Episode, EpisodeReplay

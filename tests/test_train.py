@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,7 @@ from cranecli.cli import app
 from cranecli.learn.config import profile_config
 from cranecli.learn.policy import load_agent, load_policy
 from cranecli.learn.run import prepare_run
-from cranecli.learn.trainer import Trainer, TrainingDiverged
+from cranecli.learn.trainer import TrainingDiverged
 
 runner = CliRunner()
 
@@ -69,8 +68,8 @@ def test_resume_after_a_kill_gives_the_same_final_weights(tiny_set, tmp_path):
     assert want.keys() == got.keys()
     for k in want:
         torch.testing.assert_close(got[k], want[k], rtol=0, atol=0, msg=k)
-    a = pq.read_table(tmp_path / "a" / "metrics.parquet").to_pandas().drop(columns=["wall_s"])
-    b = pq.read_table(tmp_path / "b" / "metrics.parquet").to_pandas().drop(columns=["wall_s"])
+    a = pq.read_table(tmp_path / "a" / "metrics.parquet").to_pandas().drop(columns=["wall_s", "collect_s", "update_s"])
+    b = pq.read_table(tmp_path / "b" / "metrics.parquet").to_pandas().drop(columns=["wall_s", "collect_s", "update_s"])
     assert a.equals(b)
 
 

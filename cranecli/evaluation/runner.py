@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 from .. import __version__
 from ..artifacts import atomic_dir, sha256_file
 from ..errors import CraneError
+from ..world.scene import quiet_stdout
 from ..world.config import EnvConfig, from_dict, to_dict
 from ..world.kinematics import joints_to_cartesian
 from .planner import Planner
@@ -280,28 +281,9 @@ def _single_threaded() -> Iterator[None]:
 _WORKER: TrialRunner | None = None
 
 
-@contextmanager
-def _quiet_fd1() -> Iterator[None]:
-    """Silence C-level stdout while a worker imports pybullet (it prints a banner per process)."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
-    sys.stdout.flush()
-    saved, devnull = os.dup(fd), os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, fd)
-        yield
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
-        os.close(devnull)
-
-
 def _worker_runner(job: EvalJob) -> TrialRunner:
     _limit_threads()
-    with _quiet_fd1():
+    with quiet_stdout():
         import pybullet  # noqa: F401  (its banner goes to /dev/null)
     runner = TrialRunner(job)
     _limit_threads()  # the planner may have imported torch

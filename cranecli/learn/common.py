@@ -3,6 +3,8 @@ the exploration schedule. Agents stay small: each file reads top to bottom."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 from torch import nn
@@ -69,3 +71,57 @@ def adam(params, lr: float) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError, ValueError):
         return torch.optim.Adam(params, lr=lr)
+
+
+class TwinCriticNets:
+    """The networks and optimisers both TD3 agents own: one encoder shared by twin critics (trained by
+    the critic loss), an actor head on the encoder's detached features, and target copies of all four.
+
+    The agents differ only in the critic heads they pass (multi-pass Q_k or one Q value) and in the
+    math of their update; construction, optimiser steps, target updates and checkpoint views live here.
+    """
+
+    def __init__(self, cfg, device: torch.device, make_q):
+        from .networks import Encoder, init_orthogonal, mlp
+
+        env, n = cfg.env, cfg.net
+        self.cfg = cfg
+        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)
+        h = self.encoder.out_dim
+        self.q1, self.q2 = make_q(h, n.hidden), make_q(h, n.hidden)
+        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
+        init_orthogonal(self.encoder)
+        init_orthogonal(self.q1, last_gain=1.0)
+        init_orthogonal(self.q2, last_gain=1.0)
+        init_orthogonal(self.actor, last_gain=0.01)  # tanh not saturated at the start
+        for m in (self.encoder, self.q1, self.q2, self.actor):
+            m.to(device)
+        self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
+            copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))
+        self.critic_params = [*self.encoder.parameters(), *self.q1.parameters(), *self.q2.parameters()]
+        self.critic_opt = adam(self.critic_params, cfg.lr)
+        self.actor_opt = adam(self.actor.parameters(), cfg.lr)
+
+    def critic_step(self, loss: torch.Tensor) -> None:
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.critic_params, self.cfg.grad_clip)
+        self.critic_opt.step()
+
+    def actor_step(self, loss: torch.Tensor) -> None:
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip)
+        self.actor_opt.step()
+
+    def update_targets(self) -> None:
+        for t, s in ((self.encoder_t, self.encoder), (self.q1_t, self.q1), (self.q2_t, self.q2),
+                     (self.actor_t, self.actor)):
+            soft_update(t, s, self.cfg.polyak)
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor,
+                "encoder_t": self.encoder_t, "q1_t": self.q1_t, "q2_t": self.q2_t, "actor_t": self.actor_t}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"critic": self.critic_opt, "actor": self.actor_opt}

@@ -22,16 +22,14 @@ Stored action: [k, x_0, x_1, x_2] (the executed speeds after the map).
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import Inputs, adam, finite_or_raise, soft_update
+from .common import Inputs, TwinCriticNets, finite_or_raise
 from .config import TrainConfig
-from .networks import Encoder, MultiPassQ, init_orthogonal, mlp
+from .networks import MultiPassQ
 
 
 class HybridTD3:
@@ -43,23 +41,11 @@ class HybridTD3:
         self.cfg, self.device = cfg, torch.device(device)
         env = cfg.env
         self.inputs = Inputs(env, self.device)
-        n = cfg.net
         self.floor = env.speed_floor
-        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)
-        h = self.encoder.out_dim
-        self.q1, self.q2 = MultiPassQ(h, n.hidden), MultiPassQ(h, n.hidden)
-        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
-        init_orthogonal(self.encoder)
-        init_orthogonal(self.q1, last_gain=1.0)
-        init_orthogonal(self.q2, last_gain=1.0)
-        init_orthogonal(self.actor, last_gain=0.01)
-        for m in (self.encoder, self.q1, self.q2, self.actor):
-            m.to(self.device)
-        self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
-            copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))
-        critic_params = [*self.encoder.parameters(), *self.q1.parameters(), *self.q2.parameters()]
-        self.critic_opt = adam(critic_params, cfg.lr)
-        self.actor_opt = adam(self.actor.parameters(), cfg.lr)
+        self.nets = TwinCriticNets(cfg, self.device, MultiPassQ)
+        nets = self.nets
+        self.encoder, self.q1, self.q2, self.actor = nets.encoder, nets.q1, nets.q2, nets.actor
+        self.encoder_t, self.q1_t, self.q2_t, self.actor_t = nets.encoder_t, nets.q1_t, nets.q2_t, nets.actor_t
         self.updates = 0
 
     # ------------------------------------------------------------------ acting
@@ -111,10 +97,7 @@ class HybridTD3:
         q1 = self.q1(h, x).gather(1, k[:, None]).squeeze(1)
         q2 = self.q2(h, x).gather(1, k[:, None]).squeeze(1)
         critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        nn.utils.clip_grad_norm_([p for g in self.critic_opt.param_groups for p in g["params"]], cfg.grad_clip)
-        self.critic_opt.step()
+        self.nets.critic_step(critic_loss)
         out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
 
         self.updates += 1
@@ -122,24 +105,18 @@ class HybridTD3:
             hd = h.detach()
             xa = self.speed_map(self.actor(hd))
             actor_loss = -self.q1(hd, xa).sum(dim=1).mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
-            self.actor_opt.step()
+            self.nets.actor_step(actor_loss)
             out["actor_loss"] = float(actor_loss.item())
-            for t, s in ((self.encoder_t, self.encoder), (self.q1_t, self.q1), (self.q2_t, self.q2),
-                         (self.actor_t, self.actor)):
-                soft_update(t, s, cfg.polyak)
+            self.nets.update_targets()
         return finite_or_raise(out)
 
     # ------------------------------------------------------------------ state
     def modules(self) -> dict[str, nn.Module]:
-        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor,
-                "encoder_t": self.encoder_t, "q1_t": self.q1_t, "q2_t": self.q2_t, "actor_t": self.actor_t}
+        return self.nets.modules()
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """What acting needs: the policy file holds only these."""
         return {"encoder": self.encoder, "q1": self.q1, "actor": self.actor}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"critic": self.critic_opt, "actor": self.actor_opt}
+        return self.nets.optimizers()

@@ -147,7 +147,6 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
     for key, value in data.items():
         if key not in names:
             raise ValueError(f"unknown setting {key!r} for {cls.__name__}")
-        f = names[key]
         default = getattr(cls(), key) if callable(cls) else None
         if is_dataclass(default):
             kwargs[key] = from_dict(type(default), value)

@@ -26,7 +26,7 @@ _IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
 @contextmanager
-def _quiet_stdout():
+def quiet_stdout():
     """Silence C-level stdout (file descriptor 1) for the duration of the block."""
     try:
         fd = sys.stdout.fileno()
@@ -56,7 +56,7 @@ class Scene:
 
     def __init__(self, world: World, cfg: EnvConfig):
         self.cfg = cfg
-        with _quiet_stdout():  # pybullet's C code prints a banner on every connect
+        with quiet_stdout():  # pybullet's C code prints a banner on every connect
             self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self.lidar = Lidar(self.client, cfg.lidar)
         self.world = world
