@@ -26,6 +26,7 @@ def train(
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),
     seed: int = typer.Option(0, min=0, help="Seed of everything random in the run."),
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: the profile's; paper = cuda)."),
+    threads: Optional[int] = typer.Option(None, min=1, help="Torch threads for updates (default: the profile's)."),
     run: Optional[Path] = typer.Option(None, help="Run folder (default runs/<algo>-<her>-s<seed>)."),
     resume: bool = typer.Option(False, help="Continue the run in --run from its last checkpoint."),
     force: bool = typer.Option(False, help="Start over in a --run folder that already holds a run."),
@@ -38,7 +39,8 @@ def train(
 
     try:
         cfg = profile_config(profile, algo=algo, her_strategy=her, epochs=epochs,
-                             episodes_per_epoch=episodes_per_epoch, seed=seed, device=device)
+                             episodes_per_epoch=episodes_per_epoch, seed=seed, device=device,
+                             torch_threads=threads)
     except ValueError as e:
         raise CraneError(str(e)) from None
     if cfg.device == "cuda" and not torch.cuda.is_available():

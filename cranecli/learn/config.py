@@ -47,7 +47,7 @@ class TrainConfig:
     profile: str = "default"
     seed: int = 0
     device: str = "cpu"
-    epochs: int = 24
+    epochs: int = 32
     episodes_per_epoch: int = 25
     max_steps: int = 150
     batch_size: int = 128

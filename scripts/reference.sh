@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Regenerate the committed reference: train every reference run with the default profile on the
+# committed default world set, evaluate each on the full 600-trial protocol, compare, and copy the
+# small artifacts (no checkpoints, no replay) into runs/reference/ and reports/reference/.
+# Several hours of CPU in all; each `crane train` can be resumed with --resume if killed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. .venv/bin/activate
+[ -f data/worlds/train/manifest.json ] || crane gen-worlds
+train() {  # name, extra args...
+  local name=$1; shift
+  [ -f "runs/work/$name/policy.safetensors" ] || crane train --run "runs/work/$name" "$@" \
+    || crane train --run "runs/work/$name" --resume "$@"
+}
+train hybrid-td3 --algo hybrid-td3 --her priority
+train td3 --algo td3 --her priority
+train dueling-dqn --algo dueling-dqn --her priority
+train hybrid-td3-her-none --algo hybrid-td3 --her none
+train hybrid-td3-her-near --algo hybrid-td3 --her near
+[ -f runs/work/grid/eval/summary.json ] || crane eval --planner grid --run-name runs/work/grid --trials 600
+for name in hybrid-td3 td3 dueling-dqn hybrid-td3-her-none hybrid-td3-her-near; do
+  crane eval --policy "runs/work/$name" --trials 600
+done
+mkdir -p runs/reference
+for name in hybrid-td3 td3 dueling-dqn hybrid-td3-her-none hybrid-td3-her-near grid; do
+  dst="runs/reference/$name"; rm -rf "$dst"; mkdir -p "$dst/eval"
+  for f in config.json policy.safetensors policy.json metrics.parquet evals.parquet; do
+    [ -f "runs/work/$name/$f" ] && cp "runs/work/$name/$f" "$dst/"
+  done
+  cp runs/work/$name/eval/summary.json runs/work/$name/eval/trials.parquet "$dst/eval/"
+  [ "$name" = grid ] || [ "$name" = hybrid-td3 ] && cp runs/work/$name/eval/paths.parquet "$dst/eval/" || true
+done
+crane compare runs/reference/hybrid-td3 runs/reference/td3 runs/reference/dueling-dqn runs/reference/grid \
+  --out reports/reference
+crane compare runs/reference/hybrid-td3 runs/reference/hybrid-td3-her-near runs/reference/hybrid-td3-her-none \
+  --out reports/reference-her
