@@ -1,8 +1,34 @@
 #!/usr/bin/env bash
-# Set up (if needed) and run the main job on its defaults: generate the worlds, then train.
+# Set up (if needed) and run the main job on its defaults: evaluate the committed reference policies
+# on the first 60 trials of the paper's protocol (repeat 0 of every test lift) and compare them with
+# the reference planner: the paper's Table 1 in minutes, in reports/quick/. The committed reference
+# itself stays untouched (copies are evaluated under runs/quick/). Without a committed reference it
+# generates the worlds and trains the hybrid planner with the default profile instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 . .venv/bin/activate
-[ -f data/worlds/train/manifest.json ] || crane gen-worlds
-crane bench
+[ -f data/worlds/test/manifest.json ] || crane gen-worlds
+TRIALS=${TRIALS:-60}
+if [ -d runs/reference ]; then
+  runs=()
+  for name in hybrid-td3 td3 dueling-dqn grid; do
+    ref="runs/reference/$name"
+    [ -d "$ref" ] || continue
+    dst="runs/quick/$name"
+    mkdir -p "$dst"
+    if [ -f "$ref/policy.safetensors" ]; then
+      cp "$ref"/config.json "$ref"/policy.* "$dst"/ 2>/dev/null || true
+      cp "$ref"/metrics.parquet "$ref"/evals.parquet "$dst"/ 2>/dev/null || true
+      crane eval --policy "$dst" --trials "$TRIALS"
+    elif [ "$name" = grid ]; then
+      crane eval --planner grid --run-name "$dst" --trials "$TRIALS"
+    else
+      continue
+    fi
+    runs+=("$dst")
+  done
+  crane compare "${runs[@]}" --out reports/quick
+else
+  crane train
+fi

@@ -93,6 +93,10 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}: choose one of {', '.join(PROFILES)}")
     base = TrainConfig(profile=profile)
+    if profile in ("default", "smoke"):
+        # Beyond the paper: feel obstacles before the safety stop (README, departures).
+        env = base.env
+        base = replace(base, env=replace(env, reward=replace(env.reward, proximity_penalty=0.1)))
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
@@ -103,7 +107,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
                        torch_threads=1,
                        epsilon_decay_episodes=4,
                        net=NetConfig(channels=(4, 8, 8), lstm_hidden=32, hidden=32, history=2),
-                       env=replace(EnvConfig(), max_steps=30))
+                       env=replace(base.env, max_steps=30))
     her = base.her
     if "her_strategy" in overrides:
         her = replace(her, strategy=overrides.pop("her_strategy"))

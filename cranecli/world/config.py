@@ -108,6 +108,10 @@ class RewardConfig:
     switch_penalty: float = 0.2
     reverse_penalty: float = 0.3
     stall_penalty: float = 0.1
+    # Beyond the paper: a cost per metre of clearance below proximity_distance, so the planner feels
+    # an obstacle before the 0.5 m safety stop ends the episode (0 = the paper's reward).
+    proximity_penalty: float = 0.0
+    proximity_distance: float = 2.0
     goal_tolerance: float = 1.0  # metres, Cartesian distance of the load to the goal
 
 
