@@ -47,7 +47,7 @@ class TrainConfig:
     profile: str = "default"
     seed: int = 0
     device: str = "cpu"
-    epochs: int = 32
+    epochs: int = 24
     episodes_per_epoch: int = 25
     max_steps: int = 150
     batch_size: int = 128
@@ -93,10 +93,6 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}: choose one of {', '.join(PROFILES)}")
     base = TrainConfig(profile=profile)
-    if profile in ("default", "smoke"):
-        # Beyond the paper: feel obstacles before the safety stop (README, departures).
-        env = base.env
-        base = replace(base, env=replace(env, reward=replace(env.reward, proximity_penalty=0.1)))
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,

@@ -255,6 +255,8 @@ class Trainer:
             st.best_eval = ev["eval_success"]
             save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev})
         self._write_metrics()
+        # The current policy too, so a run stopped early still has an evaluable last policy.
+        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False})
         self.save_checkpoint()
 
     # ------------------------------------------------------------------ artifacts
@@ -271,7 +273,8 @@ class Trainer:
 
     def _finish(self) -> None:
         """Write the last policy and prove it loads: reload it and compare actions on real inputs."""
-        save_policy(self.agent, self.run_dir, {"episodes": self.state.episode, "best_eval": self.state.best_eval})
+        save_policy(self.agent, self.run_dir, {"episodes": self.state.episode, "best_eval": self.state.best_eval,
+                                               "final": True})
         reloaded, _ = load_agent(self.run_dir, str(self.device))
         obs, _ = self.env.reset(seed=12345)
         self.history.reset(obs)
