@@ -50,6 +50,7 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds
         except Exception as e:
             raise CraneError(f"checkpoint at {run_dir / 'checkpoints' / 'last'} is unreadable ({e}): "
                              f"start over with --force") from None
+        _note_resume(run_dir, cfg, command)
     else:
         trainer.write_config(command)
     return trainer
@@ -62,3 +63,14 @@ def run_training(trainer: Trainer) -> None:
         raise CraneError(str(e)) from None
     finally:
         trainer.close()
+
+
+def _note_resume(run_dir: Path, cfg: TrainConfig, command: str) -> None:
+    """Keep config.json describing the run: the (possibly extended) config and each resume command."""
+    from ..artifacts import write_json
+
+    path = run_dir / "config.json"
+    meta = json.loads(path.read_text()) if path.exists() else {}
+    meta["config"] = cfg.to_dict()
+    meta.setdefault("resumed_by", []).append(command)
+    write_json(path, meta)
