@@ -41,7 +41,7 @@ def test_ray_fan_geometry():
     assert d.shape == (128 * 16, 3)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
     el = np.arcsin(d[:, 2])
-    np.testing.assert_allclose([el.min(), el.max()], [-0.4, 0.4])
+    np.testing.assert_allclose([el.min(), el.max()], [-0.8, 0.0])  # the default fan looks down
 
 
 @settings(max_examples=25, deadline=None)

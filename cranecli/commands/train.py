@@ -20,7 +20,8 @@ def train(
     eval_worlds: Optional[Path] = typer.Option(
         Path("data/worlds/test"), help="Held-out world set evaluated at each epoch end ('none' to skip)."),
     algo: str = typer.Option("hybrid-td3", help="hybrid-td3 (the paper), td3 (continuous) or dueling-dqn (Guo et al.)."),
-    her: str = typer.Option("priority", help="Hindsight relabelling: none, near, priority (the paper's) or future."),
+    her: str = typer.Option("near", help="Hindsight relabelling: near (goals within 15 steps; trained the best "
+                            "policy here), priority (the paper's schedule), future or none."),
     profile: str = typer.Option("default", help="smoke (seconds, CI), default (this CPU, < 1 h) or paper (GPU)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),

@@ -33,7 +33,8 @@ class NetConfig:
 
 @dataclass(frozen=True)
 class HERConfig:
-    strategy: str = "priority"
+    # `near` trained the best policy here; `priority` is the paper's (README, HER ablation).
+    strategy: str = "near"
     ratio: float = 0.8
     near_window: int = 15  # steps after the sampled one that count as "near"
     near_prob_early: float = 0.7

@@ -46,10 +46,11 @@ class LidarConfig:
     columns: int = 128
     rows: int = 16
     vertical_fov: float = 0.8
-    # Rows span [-fov/2 + pitch, fov/2 + pitch]. The paper gives the field (0.8 rad), not its tilt:
-    # 0 is the symmetric fan. A fan tilted down (-0.4: horizon to -0.8 rad) sees what lies beside and
-    # under a descending load, but learned slower in our one-seed comparison (README).
-    pitch: float = 0.0
+    # Rows span [-fov/2 + pitch, fov/2 + pitch]. The paper gives the field (0.8 rad), not its tilt.
+    # -0.4 points it from the horizon down to -0.8 rad: obstacles stand on the ground with no overhang,
+    # so a downward fan loses nothing above and sees what lies beside and under a descending load.
+    # The best reference run used it (README); 0 is the symmetric fan.
+    pitch: float = -0.4
     min_range: float = 0.1
     max_range: float = 15.0
     # Height of the lidar above the top of the load.

@@ -21,7 +21,7 @@ from .kinematics import lidar_origin, load_centre
 from .lidar import ray_directions
 from .model import World
 
-TOY_LIDAR = LidarConfig(columns=32, rows=4)
+TOY_LIDAR = LidarConfig(columns=32, rows=4, pitch=-0.4)
 TOY_GEN = replace(WorldGenConfig(), task_theta_range=(math.radians(20), math.radians(70)),
                   task_radius_range=(10.0, 25.0), task_height_range=(0.0, 8.0), task_min_distance=4.0,
                   task_max_discrete_steps=30)
