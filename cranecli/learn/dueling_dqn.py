@@ -142,7 +142,7 @@ class DuelingDQN:
         self.updates = 0
 
     # ------------------------------------------------------------------ acting
-    @torch.no_grad()
+    @torch.inference_mode()  # cheaper than no_grad: acting tensors never meet autograd
     def act(self, lidar, state, achieved, goal, explore: bool, rng: np.random.Generator,
             epsilon: float = 0.0):
         """Greedy action of the online net; while exploring, a uniform one with probability epsilon."""

@@ -53,7 +53,7 @@ class HybridTD3:
         sign = torch.where(u >= 0, 1.0, -1.0)
         return sign * (self.floor + (1.0 - self.floor) * u.abs())
 
-    @torch.no_grad()
+    @torch.inference_mode()  # cheaper than no_grad: acting tensors never meet autograd
     def act(self, lidar, state, achieved, goal, explore: bool, rng: np.random.Generator,
             epsilon: float = 0.0):
         """One decision from a history window (H, ...) and the goal: (env action, stored action)."""

@@ -59,7 +59,7 @@ class TD3:
         self.updates = 0
 
     # ------------------------------------------------------------------ acting
-    @torch.no_grad()
+    @torch.inference_mode()  # cheaper than no_grad: acting tensors never meet autograd
     def act(self, lidar, state, achieved, goal, explore: bool, rng: np.random.Generator,
             epsilon: float = 0.0):
         """One decision from a history window (H, ...) and the goal: (env action, stored action).
