@@ -18,25 +18,9 @@ from cranecli.evaluation.report import (comparison_table, common_solved, load_ru
                                         mcnemar_exact, wilson_interval, write_report)
 from cranecli.evaluation.runner import EvalRequest, execute, prepare
 
+from planners import GreedyPlanner
+
 runner = CliRunner()
-
-
-class GreedyPlanner:
-    """One operation at a time toward the goal: often blocked, so it fails some lifts."""
-
-    name = "greedy"
-    action_mode = "hybrid"
-    config: dict = {}
-
-    def reset(self, env, obs) -> None:
-        self.max_step = np.asarray(env.crane.max_step)
-
-    def act(self, obs):
-        rem = (obs["desired_goal"].astype(np.float64) - obs["achieved_goal"]) / self.max_step
-        k = int(np.argmax(np.abs(rem)))
-        x = np.zeros(3, dtype=np.float32)
-        x[k] = np.clip(rem[k], -1.0, 1.0)
-        return k, x
 
 
 # --------------------------------------------------------------------------- statistics

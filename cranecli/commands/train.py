@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -47,7 +48,7 @@ def train(
     if cfg.device == "cuda" and not torch.cuda.is_available():
         if device == "cuda":
             raise CraneError("--device cuda asked for, but torch sees no CUDA device: use --device cpu")
-        cfg = cfg.__class__(**{**cfg.__dict__, "device": "cpu"})
+        cfg = replace(cfg, device="cpu")
         console.print("[yellow]no CUDA device: the paper profile runs on the CPU (slowly)[/yellow]")
     run_dir = run or Path("runs") / f"{cfg.algo}-{cfg.her.strategy}-s{cfg.seed}"
     ev = None if eval_worlds is None or str(eval_worlds).lower() == "none" else eval_worlds

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from ..world.config import EnvConfig
-from .networks import GOAL_FEATURES, STATE_DIM, goal_features
+from .networks import GOAL_FEATURES, STATE_DIM, Encoder, goal_features, init_orthogonal, mlp
 
 
 class Inputs:
@@ -82,8 +82,6 @@ class TwinCriticNets:
     """
 
     def __init__(self, cfg, device: torch.device, make_q):
-        from .networks import Encoder, init_orthogonal, mlp
-
         env, n = cfg.env, cfg.net
         self.cfg = cfg
         self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)

@@ -109,15 +109,19 @@ class EpisodeReplay:
         self.head = int((self.head + n) % self.cap)
 
     def _evict(self, slots: np.ndarray) -> None:
-        """Drop the episodes whose slots the new one overwrites (oldest first, ring order)."""
+        """Drop the episodes whose slots the new one overwrites (vectorised over episodes).
+
+        Taken slots are counted with a prefix sum over the ring laid out twice, so an episode that
+        wraps around the end is one contiguous range [start, start + T].
+        """
         if self.ep_len.size == 0:
             return
-        taken = np.zeros(self.cap, dtype=bool)
-        taken[slots] = True
-        keep = np.ones(self.ep_len.size, dtype=bool)
-        for i, (s, T) in enumerate(zip(self.ep_start, self.ep_len)):
-            if taken[(s + np.arange(T + 1)) % self.cap].any():
-                keep[i] = False
+        taken = np.zeros(2 * self.cap, dtype=np.int64)
+        taken[slots] = 1
+        taken[slots + self.cap] = 1
+        prefix = np.concatenate([[0], np.cumsum(taken)])
+        hits = prefix[self.ep_start + self.ep_len + 1] - prefix[self.ep_start]
+        keep = hits == 0
         self.ep_start, self.ep_len, self.ep_goal = self.ep_start[keep], self.ep_len[keep], self.ep_goal[keep]
 
     # ------------------------------------------------------------------ sampling

@@ -319,12 +319,13 @@ class Trainer:
         self.agent.updates = int(meta["agent_updates"])
         st = self.state
         st.episode, st.epoch, st.wall, st.best_eval = meta["episode"], meta["epoch"], meta["wall"], meta["best_eval"]
-        for name, attr in (("metrics.parquet", "metrics"), ("evals.parquet", "evals")):
-            p = self.run_dir / name
-            rows = pq.read_table(p).to_pylist() if p.exists() else []
-            # Rows written after the checkpoint (none: both are written at epoch end) are dropped.
-            setattr(st, attr, [r for r in rows if r.get("episode", r.get("episodes", 0)) < st.episode
-                               or attr == "evals"])
+        # Both tables are written just before the checkpoint; keep only what it covers.
+        st.metrics = [r for r in self._read_rows("metrics.parquet") if r["episode"] < st.episode]
+        st.evals = [r for r in self._read_rows("evals.parquet") if r["episodes"] <= st.episode]
+
+    def _read_rows(self, name: str) -> list[dict[str, Any]]:
+        path = self.run_dir / name
+        return pq.read_table(path).to_pylist() if path.exists() else []
 
     def close(self) -> None:
         self.env.close()
