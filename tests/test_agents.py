@@ -263,3 +263,18 @@ def test_trainer_runs_each_agent_on_the_toy(algo, tmp_path):
     tr.close()
     assert st.episode == cfg.total_episodes and len(st.evals) == cfg.epochs
     assert (tmp_path / "policy.safetensors").exists() and (tmp_path / "checkpoints" / "last").exists()
+
+
+def test_unrolled_lstm_used_for_acting_equals_torch_lstm():
+    """Acting (batch 1, no grad) takes the unrolled cell; learning takes nn.LSTM: same function."""
+    from cranecli.learn.networks import Encoder
+    from cranecli.learn.config import NetConfig
+
+    torch.manual_seed(0)
+    enc = Encoder(NetConfig(channels=(4, 8, 8), lstm_hidden=16, history=3), 16, 128, 18)
+    lid, vec = torch.rand(2, 3, 16 * 128), torch.randn(2, 3, 18)
+    fused = enc(lid, vec)  # grad enabled: nn.LSTM
+    with torch.no_grad():
+        unrolled = enc(lid, vec)
+    assert torch.allclose(fused, unrolled, atol=1e-6)
+    assert not torch.equal(enc(lid[:1], vec[:1]), enc(lid[1:], vec[1:]))

@@ -91,6 +91,10 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tiny_
     (["--algo", "ppo"], "unknown algorithm"),
     (["--her", "sometimes"], "unknown HER strategy"),
     (["--profile", "huge"], "unknown profile"),
+    (["--set", "env.reward.nonsense=1"], "unknown setting 'env.reward.nonsense'"),
+    (["--set", "epochs=many"], "expected int"),
+    (["--set", "env.reward"], "KEY=VALUE"),
+    (["--set", "env=1"], "is a group"),
 ])
 def test_bad_options_give_one_clear_error(tiny_set, tmp_path, args, message):
     run = tmp_path / "bad"
@@ -125,3 +129,13 @@ def test_saved_policy_reproduces_actions(tiny_set, tmp_path):
     x1, s1 = a1.act(*win, explore=False, rng=rng)
     x2, s2 = a2.act(*win, explore=False, rng=rng)
     np.testing.assert_array_equal(s1, s2)
+
+
+def test_set_overrides_reach_the_run_config(tiny_set, tmp_path):
+    run = tmp_path / "set"
+    res = smoke(tiny_set, run, "--set", "env.reward.proximity_penalty=0.3", "--set", "her.near_window=5")
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((run / "config.json").read_text())["config"]
+    assert cfg["env"]["reward"]["proximity_penalty"] == 0.3 and cfg["her"]["near_window"] == 5
+    res = smoke(tiny_set, run, "--resume", "--set", "epochs=9")
+    assert res.exit_code != 0 and "--set cannot change a run on --resume" in res.output

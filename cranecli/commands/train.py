@@ -32,17 +32,23 @@ def train(
     run: Optional[Path] = typer.Option(None, help="Run folder (default runs/<algo>-<her>-s<seed>)."),
     resume: bool = typer.Option(False, help="Continue the run in --run from its last checkpoint."),
     force: bool = typer.Option(False, help="Start over in a --run folder that already holds a run."),
+    set_: Optional[list[str]] = typer.Option(
+        None, "--set", help="Any config setting as KEY=VALUE, dotted, repeatable (e.g. "
+        "--set env.reward.proximity_penalty=0.3 --set net.history=4); see a run's config.json for the keys."),
 ) -> None:
     """Train a lifting path planner; writes config.json, metrics, checkpoints and policy.safetensors."""
     import torch
 
-    from ..learn.config import profile_config
+    from ..learn.config import apply_overrides, profile_config
     from ..learn.run import prepare_run, run_training
 
     try:
         cfg = profile_config(profile, algo=algo, her_strategy=her, epochs=epochs,
                              episodes_per_epoch=episodes_per_epoch, seed=seed, device=device,
                              torch_threads=threads)
+        if set_ and resume:
+            raise CraneError("--set cannot change a run on --resume: the saved config rules (only --epochs may grow)")
+        cfg = apply_overrides(cfg, set_ or [])
     except ValueError as e:
         raise CraneError(str(e)) from None
     if cfg.device == "cuda" and not torch.cuda.is_available():

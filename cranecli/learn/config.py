@@ -116,3 +116,70 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     if cfg.env.max_steps != cfg.max_steps:
         cfg = replace(cfg, env=replace(cfg.env, max_steps=cfg.max_steps))
     return cfg
+
+
+def apply_overrides(cfg: TrainConfig, items: list[str] | tuple[str, ...]) -> TrainConfig:
+    """`cfg` with dotted `key=value` settings applied (e.g. `env.reward.proximity_penalty=0.3`).
+
+    Every number of a run lives in the config, so every one can be set for an ablation without a new
+    flag; the value is parsed as JSON when it can be (numbers, booleans, lists) and coerced to the
+    type the field already holds. Raises ValueError naming the bad key or value.
+    """
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        cfg = _set_path(cfg, key.strip().split("."), raw.strip(), key.strip())
+    if cfg.env.max_steps != cfg.max_steps:
+        cfg = replace(cfg, env=replace(cfg.env, max_steps=cfg.max_steps))
+    return cfg
+
+
+def _set_path(obj: Any, path: list[str], raw: str, full: str) -> Any:
+    from dataclasses import fields, is_dataclass
+
+    names = [f.name for f in fields(obj)]
+    head = path[0]
+    if head not in names:
+        raise ValueError(f"unknown setting {full!r}: {type(obj).__name__} has {', '.join(names)}")
+    current = getattr(obj, head)
+    if len(path) > 1:
+        if not is_dataclass(current):
+            raise ValueError(f"unknown setting {full!r}: {head} is a value, not a group")
+        return replace(obj, **{head: _set_path(current, path[1:], raw, full)})
+    if is_dataclass(current):
+        raise ValueError(f"setting {full!r} is a group: set one of its fields ({full}.<name>)")
+    return replace(obj, **{head: _coerce(current, raw, full)})
+
+
+def _coerce(current: Any, raw: str, full: str) -> Any:
+    import json
+
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    kind = type(current)
+    try:
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise TypeError
+            return value
+        if kind is int:
+            if isinstance(value, bool) or not float(value).is_integer():
+                raise TypeError
+            return int(value)
+        if kind is float:
+            if isinstance(value, bool):
+                raise TypeError
+            out = float(value)
+            if out != out or out in (float("inf"), float("-inf")):
+                raise TypeError
+            return out
+        if kind is tuple:
+            if not isinstance(value, list):
+                raise TypeError
+            return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        return str(value) if kind is str else value
+    except (TypeError, ValueError):
+        raise ValueError(f"setting {full}={raw!r}: expected {kind.__name__}") from None

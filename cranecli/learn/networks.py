@@ -90,9 +90,29 @@ class Encoder(nn.Module):
     def forward(self, lidar: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
         B, H = lidar.shape[:2]
         f = self.trunk(lidar.reshape(B * H, -1)).view(B, H, -1)
-        out, _ = self.lstm(torch.cat([f, vec], dim=-1))
-        h = F.relu(out[:, -1])
+        x = torch.cat([f, vec], dim=-1)
+        if B <= self.UNROLL_MAX_BATCH and not torch.is_grad_enabled():
+            last = self._lstm_unrolled(x)
+        else:
+            last = self.lstm(x)[0][:, -1]
+        h = F.relu(last)
         return torch.cat([h, vec[:, -1]], dim=-1) if self.skip else h
+
+    # Acting runs batch 1, where torch's fused LSTM kernel costs ~4x an unrolled cell (measured in
+    # `crane bench`); the same weights, gate order i, f, g, o, equal to nn.LSTM within float rounding.
+    UNROLL_MAX_BATCH = 4
+
+    def _lstm_unrolled(self, x: torch.Tensor) -> torch.Tensor:
+        """The LSTM's last output for x (B, H, D): one input projection for all H frames, then H cells."""
+        lstm = self.lstm
+        gates_in = F.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0)
+        h = x.new_zeros(x.shape[0], lstm.hidden_size)
+        c = torch.zeros_like(h)
+        for t in range(x.shape[1]):
+            i, f, g, o = (gates_in[:, t] + F.linear(h, lstm.weight_hh_l0, lstm.bias_hh_l0)).chunk(4, dim=1)
+            c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+            h = torch.sigmoid(o) * torch.tanh(c)
+        return h
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
