@@ -95,6 +95,9 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tiny_
     (["--set", "epochs=many"], "expected int"),
     (["--set", "env.reward"], "KEY=VALUE"),
     (["--set", "env=1"], "is a group"),
+    (["--set", "net.lidar_sectors=7"], "must divide"),
+    (["--set", "gamma=1.5"], "gamma must lie"),
+    (["--device", "tpu"], "device must be"),
 ])
 def test_bad_options_give_one_clear_error(tiny_set, tmp_path, args, message):
     run = tmp_path / "bad"

@@ -39,7 +39,7 @@ def train(
     """Train a lifting path planner; writes config.json, metrics, checkpoints and policy.safetensors."""
     import torch
 
-    from ..learn.config import apply_overrides, profile_config
+    from ..learn.config import apply_overrides, profile_config, validate
     from ..learn.run import prepare_run, run_training
 
     try:
@@ -48,7 +48,7 @@ def train(
                              torch_threads=threads)
         if set_ and resume:
             raise CraneError("--set cannot change a run on --resume: the saved config rules (only --epochs may grow)")
-        cfg = apply_overrides(cfg, set_ or [])
+        cfg = validate(apply_overrides(cfg, set_ or []))
     except ValueError as e:
         raise CraneError(str(e)) from None
     if cfg.device == "cuda" and not torch.cuda.is_available():

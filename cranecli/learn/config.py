@@ -29,6 +29,9 @@ class NetConfig:
     hidden: int = 256
     history: int = 3  # scans the LSTM sees (current and 2 before)
     vec_skip: bool = True  # newest state/goal features also bypass the LSTM to the heads
+    # Beyond the paper: the nearest obstacle in each of this many azimuth sectors (1 - min range
+    # over the sector's rays), joined to each frame's vector; 0 = off (the paper's inputs).
+    lidar_sectors: int = 0
 
 
 @dataclass(frozen=True)
@@ -183,3 +186,36 @@ def _coerce(current: Any, raw: str, full: str) -> Any:
         return str(value) if kind is str else value
     except (TypeError, ValueError):
         raise ValueError(f"setting {full}={raw!r}: expected {kind.__name__}") from None
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Refuse a config that cannot train, before anything is written (ValueError naming the setting)."""
+    checks = [
+        (cfg.epochs >= 1, "epochs must be >= 1"),
+        (cfg.episodes_per_epoch >= 1, "episodes_per_epoch must be >= 1"),
+        (cfg.max_steps >= 1, "max_steps must be >= 1"),
+        (cfg.batch_size >= 1, "batch_size must be >= 1"),
+        (cfg.updates_per_episode >= 0, "updates_per_episode must be >= 0"),
+        (cfg.warmup_episodes >= 0, "warmup_episodes must be >= 0"),
+        (cfg.buffer_steps >= cfg.max_steps, "buffer_steps must hold at least one episode (>= max_steps)"),
+        (cfg.lr >= 0, "lr must be >= 0"),
+        (0 < cfg.gamma <= 1, "gamma must lie in (0, 1]"),
+        (cfg.n_step >= 1, "n_step must be >= 1"),
+        (0 <= cfg.polyak < 1, "polyak must lie in [0, 1)"),
+        (cfg.policy_delay >= 1, "policy_delay must be >= 1"),
+        (cfg.eval_tasks >= 0, "eval_tasks must be >= 0"),
+        (cfg.torch_threads >= 1, "torch_threads must be >= 1"),
+        (cfg.net.history >= 1, "net.history must be >= 1"),
+        (0 <= cfg.her.ratio <= 1, "her.ratio must lie in [0, 1]"),
+        (cfg.her.near_window >= 1, "her.near_window must be >= 1"),
+        (0 <= cfg.her.near_prob_early <= 1 and 0 <= cfg.her.near_prob_late <= 1,
+         "her.near_prob_early and her.near_prob_late must lie in [0, 1]"),
+        (cfg.net.lidar_sectors >= 0 and (cfg.net.lidar_sectors == 0
+                                         or cfg.env.lidar.columns % cfg.net.lidar_sectors == 0),
+         f"net.lidar_sectors must divide the lidar's {cfg.env.lidar.columns} columns"),
+        (cfg.device in ("cpu", "cuda"), "device must be cpu or cuda"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(message)
+    return cfg

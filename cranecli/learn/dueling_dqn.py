@@ -98,10 +98,7 @@ class ResidualEncoder(Encoder):
 
     def __init__(self, cfg: NetConfig, rows: int, cols: int, vec_dim: int):
         nn.Module.__init__(self)  # Encoder's own __init__ would build a LidarTrunk
-        self.trunk = ResidualTrunk(cfg, rows, cols)
-        self.lstm = nn.LSTM(self.trunk.out_dim + vec_dim, cfg.lstm_hidden, batch_first=True)
-        self.skip = cfg.vec_skip
-        self.out_dim = cfg.lstm_hidden + (vec_dim if self.skip else 0)
+        self._build(cfg, ResidualTrunk(cfg, rows, cols), rows, cols, vec_dim)
 
 
 class DuelingHead(nn.Module):
