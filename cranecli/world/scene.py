@@ -19,7 +19,7 @@ from pybullet_utils import bullet_client
 
 from .config import EnvConfig
 from .kinematics import lidar_origin, load_centre
-from .lidar import RAY_GROUP, Lidar
+from .lidar import RAY_GROUP, Lidar, heading
 from .model import World
 
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -120,7 +120,7 @@ class Scene:
         """Lidar distances (rows, cols) in metres from above the load at `joints`."""
         origin = lidar_origin(np.asarray(joints), self.cfg.crane, self.cfg.lidar.mount_height)
         boxes = (self.world.centres_at(self.step_index), self.world.half_extents) if self.cfg.lidar.cull else None
-        return self.lidar.scan(origin, rng, boxes)
+        return self.lidar.scan(origin, rng, boxes, heading=heading(self.cfg.lidar, joints))
 
     def clearance(self) -> float:
         """Smallest distance from the load (placed by set_load) to any obstacle, capped at the horizon."""

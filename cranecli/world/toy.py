@@ -18,7 +18,7 @@ from .env import TowerCraneEnv
 from .generate import generate_tasks
 from .geometry import box_box_distance, ray_box_distance
 from .kinematics import lidar_origin, load_centre
-from .lidar import ray_directions
+from .lidar import heading, ray_directions, rotate_z
 from .model import World
 
 TOY_LIDAR = LidarConfig(columns=32, rows=4, pitch=-0.4)
@@ -52,7 +52,8 @@ class AnalyticScene:
     def scan(self, joints: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         lid = self.cfg.lidar
         o = lidar_origin(np.asarray(joints), self.cfg.crane, lid.mount_height)
-        t = ray_box_distance(o + self.dirs * lid.min_range, self.dirs, self.world.centres_at(self.step_index),
+        dirs = rotate_z(self.dirs, heading(lid, joints))
+        t = ray_box_distance(o + dirs * lid.min_range, dirs, self.world.centres_at(self.step_index),
                              self.world.half_extents) + lid.min_range
         return np.minimum(t, lid.max_range).reshape(lid.rows, lid.columns).astype(np.float32)
 
