@@ -10,11 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from ..world.config import EnvConfig, from_dict, to_dict
+from ..world.config import EnvConfig, LidarConfig, from_dict, to_dict
 
 ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
 HER_STRATEGIES = ("none", "near", "priority", "future")
 PROFILES = ("smoke", "default", "paper")
+SECTORS = 16  # azimuth sectors of the nearest-obstacle features in every profile
 
 
 @dataclass(frozen=True)
@@ -96,17 +97,21 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     """The named profile with `overrides` (top-level fields; `her_strategy` sets her.strategy)."""
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}: choose one of {', '.join(PROFILES)}")
-    base = TrainConfig(profile=profile)
+    # Every profile sees the scan in the jib frame and gets the sector features: both trained better
+    # here (README, departures). They are set here, not as dataclass defaults, so a config.json
+    # written before they existed still reads as what it trained (world frame, no sectors).
+    base = TrainConfig(profile=profile, net=NetConfig(lidar_sectors=SECTORS),
+                       env=EnvConfig(lidar=LidarConfig(frame="jib")))
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
-                       net=replace(NetConfig(), history=4))
+                       net=replace(base.net, history=4))
     elif profile == "smoke":
         base = replace(base, epochs=2, episodes_per_epoch=3, max_steps=30, batch_size=16,
                        updates_per_episode=2, warmup_episodes=2, buffer_steps=5_000, eval_tasks=2,
                        torch_threads=1,
                        epsilon_decay_episodes=4,
-                       net=NetConfig(channels=(4, 8, 8), lstm_hidden=32, hidden=32, history=2),
+                       net=replace(base.net, channels=(4, 8, 8), lstm_hidden=32, hidden=32, history=2),
                        env=replace(base.env, max_steps=30))
     her = base.her
     if "her_strategy" in overrides:

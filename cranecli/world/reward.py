@@ -9,8 +9,8 @@ space in units of each operation's max step (|d theta| / 3 deg + |d r| / 2 m + |
 operation counts alike, so the planner gains as much by hoisting as by slewing.
 shaping_cost (goal-independent, stored per step so HER relabelling recomputes only the rest) =
 energy_weight * metres moved + time_cost + switch_penalty * switched + reverse_penalty * reversed
-+ stall_penalty * stalled + proximity_penalty * max(0, proximity_distance - clearance) (off in
-the paper's reward; on in the default training profile).
++ stall_penalty * stalled + proximity_penalty * max(0, proximity_distance - clearance) (0 by
+default, as in the paper's reward: a 0.3 weight trained worse here, see the README).
 
 Everything is vectorised over a leading batch dimension: HER relabels a whole minibatch in one call.
 """
