@@ -10,12 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from ..world.config import EnvConfig, LidarConfig, from_dict, to_dict
+from ..world.config import EnvConfig, from_dict, to_dict
 
 ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
 HER_STRATEGIES = ("none", "near", "priority", "future")
 PROFILES = ("smoke", "default", "paper")
-SECTORS = 16  # azimuth sectors of the nearest-obstacle features in every profile
 
 
 @dataclass(frozen=True)
@@ -97,11 +96,10 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     """The named profile with `overrides` (top-level fields; `her_strategy` sets her.strategy)."""
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}: choose one of {', '.join(PROFILES)}")
-    # Every profile sees the scan in the jib frame and gets the sector features: both trained better
-    # here (README, departures). They are set here, not as dataclass defaults, so a config.json
-    # written before they existed still reads as what it trained (world frame, no sectors).
-    base = TrainConfig(profile=profile, net=NetConfig(lidar_sectors=SECTORS),
-                       env=EnvConfig(lidar=LidarConfig(frame="jib")))
+    # The jib-frame scan (env.lidar.frame=jib) and the sector features (net.lidar_sectors=16) are
+    # options, off in every profile: together they lifted continuous TD3 but the hybrid agent
+    # stalled with them (README, departures).
+    base = TrainConfig(profile=profile)
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
