@@ -12,7 +12,7 @@ bash scripts/setup.sh
 TRIALS=${TRIALS:-60}
 if [ -d runs/reference ]; then
   runs=()
-  for name in hybrid-td3 td3 dueling-dqn grid; do
+  for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn grid; do
     ref="runs/reference/$name"
     [ -d "$ref" ] || continue
     dst="runs/quick/$name"

@@ -27,7 +27,8 @@ train() {  # name, extra args...
 # Two at a time on two cores.
 train hybrid-td3 --algo hybrid-td3 --her near & train td3 --algo td3 --her near & wait
 train dueling-dqn --algo dueling-dqn --her near & train hybrid-td3-priority --algo hybrid-td3 --her priority & wait
-train hybrid-td3-her-none --algo hybrid-td3 --her none
+# The committed no-HER run stopped after 12 epochs (CPU time); the ablation compares epochs 0-11.
+train hybrid-td3-her-none --algo hybrid-td3 --her none --epochs 12
 
 [ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
 for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn; do
