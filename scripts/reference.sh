@@ -31,7 +31,7 @@ train dueling-dqn --algo dueling-dqn --her near & train hybrid-td3-priority --al
 train hybrid-td3-her-none --algo hybrid-td3 --her none --epochs 12
 
 [ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
-for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn; do
+for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn; do
   crane eval --policy "$WORK/$name" --trials 600
 done
 mkdir -p runs/reference
@@ -47,3 +47,7 @@ for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn g
 done
 crane compare runs/reference/hybrid-td3 runs/reference/hybrid-td3-priority runs/reference/td3 \
   runs/reference/dueling-dqn runs/reference/grid --out reports/reference
+crane compare runs/reference/hybrid-td3-priority runs/reference/hybrid-td3 runs/reference/hybrid-td3-her-none \
+  --out reports/reference-her-ablation
+# The committed no-HER run keeps no policy (only its eval): lean repository.
+rm -f runs/reference/hybrid-td3-her-none/policy.safetensors runs/reference/hybrid-td3-her-none/policy.json
