@@ -7,7 +7,8 @@ machine within the hour; `smoke` runs in seconds for CI.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import json
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 from ..world.config import EnvConfig, from_dict, to_dict
@@ -119,6 +120,11 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
     if cfg.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}: choose one of {', '.join(ALGOS)}")
+    return _sync_max_steps(cfg)
+
+
+def _sync_max_steps(cfg: TrainConfig) -> TrainConfig:
+    """The trainer's episode limit is the env's: one number, kept equal in both places."""
     if cfg.env.max_steps != cfg.max_steps:
         cfg = replace(cfg, env=replace(cfg.env, max_steps=cfg.max_steps))
     return cfg
@@ -136,14 +142,10 @@ def apply_overrides(cfg: TrainConfig, items: list[str] | tuple[str, ...]) -> Tra
         if not sep or not key.strip():
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
         cfg = _set_path(cfg, key.strip().split("."), raw.strip(), key.strip())
-    if cfg.env.max_steps != cfg.max_steps:
-        cfg = replace(cfg, env=replace(cfg.env, max_steps=cfg.max_steps))
-    return cfg
+    return _sync_max_steps(cfg)
 
 
 def _set_path(obj: Any, path: list[str], raw: str, full: str) -> Any:
-    from dataclasses import fields, is_dataclass
-
     names = [f.name for f in fields(obj)]
     head = path[0]
     if head not in names:
@@ -159,8 +161,6 @@ def _set_path(obj: Any, path: list[str], raw: str, full: str) -> Any:
 
 
 def _coerce(current: Any, raw: str, full: str) -> Any:
-    import json
-
     try:
         value = json.loads(raw)
     except json.JSONDecodeError:

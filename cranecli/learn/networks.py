@@ -113,8 +113,9 @@ class Encoder(nn.Module):
         h = F.relu(last)
         return torch.cat([h, vec[:, -1]], dim=-1) if self.skip else h
 
-    # Acting runs batch 1, where torch's fused LSTM kernel costs ~4x an unrolled cell (measured in
-    # `crane bench`); the same weights, gate order i, f, g, o, equal to nn.LSTM within float rounding.
+    # Acting runs batch 1, where torch's fused LSTM kernel is slow: a decision took 2.11 ms with it
+    # and 1.40 ms unrolled (README, benchmarks). Same weights, gate order i, f, g, o: equal to
+    # nn.LSTM within float rounding (tests/test_agents.py).
     UNROLL_MAX_BATCH = 4
 
     def _lstm_unrolled(self, x: torch.Tensor) -> torch.Tensor:

@@ -55,6 +55,8 @@ class Lidar:
         self.client = client
         self.cfg = cfg
         self.dirs = ray_directions(cfg)
+        self._near = self.dirs * cfg.min_range
+        self._far = self.dirs * cfg.max_range
         self._span = cfg.max_range - cfg.min_range
         self._az, self._el = azimuths(cfg), elevations(cfg)
 
@@ -104,14 +106,14 @@ class Lidar:
         """
         o = np.asarray(origin, dtype=np.float64)
         dist = np.full(self.dirs.shape[0], self.cfg.max_range)
-        dirs = rotate_z(self.dirs, heading)
-        near_all, far_all = dirs * self.cfg.min_range, dirs * self.cfg.max_range
         if boxes is None:
             idx = None
-            near, far = o + near_all, o + far_all
+            near, far = self._near, self._far
         else:
             idx = np.flatnonzero(self.candidate_rays(o, *boxes, heading=heading))
-            near, far = o + near_all[idx], o + far_all[idx]
+            near, far = self._near[idx], self._far[idx]
+        # Only the rays actually cast are turned (none at heading 0: rotate_z returns its input).
+        near, far = o + rotate_z(near, heading), o + rotate_z(far, heading)
         if idx is None or idx.size:
             res = self.client.rayTestBatch(near, far, collisionFilterMask=RAY_GROUP,
                                            numThreads=self.cfg.ray_threads)
