@@ -32,7 +32,7 @@ def compare(
     if not runs:
         raise CraneError("give the evaluated runs to compare: `crane compare runs/A runs/B`")
     loaded = [load_run_eval(r) for r in runs]
-    out = out or Path("reports") / "-vs-".join(r.label for r in loaded)
+    out = out or Path("reports") / "-vs-".join(r.label.replace("/", "-") for r in loaded)
     report = write_report(loaded, out, worlds)
     table = Table(title=f"crane compare: {report.n_common} trials solved by every method")
     for col in HEADINGS:

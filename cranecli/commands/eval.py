@@ -52,6 +52,11 @@ def eval_(
              "(world, task, repeat), so every method meets the same situations.")] = 0,
     lidar_noise: Annotated[float, typer.Option(
         help="Standard deviation of the lidar range noise in metres, the same for every method.")] = 0.0,
+    shield: Annotated[Optional[float], typer.Option(
+        help="Beyond the paper: put the lidar safety shield in front of the --policy, keeping this "
+             "many metres beyond the 0.5 m safety distance (0.5 is a good start). Each step takes "
+             "the policy's best candidate action that its own scan predicts stays clear. Results go "
+             "to runs/NAME/eval-shield (compare that folder like a run).", min=0.0)] = None,
 ) -> None:
     """Run the Monte Carlo evaluation protocol and record every trial and every step of its path."""
     from ..evaluation.report import wilson_interval
@@ -64,12 +69,15 @@ def eval_(
     if policy is not None:
         if run_name is not None:
             raise CraneError("--run-name is for --planner; a policy's results go to its own run folder")
-        run_dir, factory = policy, PolicyFactory(str(policy))
+        run_dir, factory = policy, PolicyFactory(str(policy), shield)
     else:
+        if shield is not None:
+            raise CraneError("--shield is for a learned --policy; the grid planner knows the site")
         factory = reference_planner_factory(planner)
         run_dir = run_name or Path("runs") / planner
     request = EvalRequest(
-        factory=factory, worlds=worlds, out_dir=run_dir / "eval", run_dir=run_dir, seed=seed,
+        factory=factory, worlds=worlds, out_dir=run_dir / ("eval" if shield is None else "eval-shield"),
+        run_dir=run_dir, seed=seed,
         trials=trials, workers=workers if workers is not None else (os.cpu_count() or 1),
         backend=backend, address=address, lidar_noise=lidar_noise,
         command="crane " + " ".join(shlex.quote(a) for a in sys.argv[1:]))

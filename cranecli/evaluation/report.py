@@ -92,15 +92,25 @@ class RunEval:
     def protocol(self) -> dict[str, Any]:
         return self.summary.get("protocol") or {}
 
+    eval_dir: Path | None = None  # default run_dir/eval
+
     def paths(self) -> pd.DataFrame | None:
-        p = self.run_dir / "eval" / PATHS_FILE
+        p = (self.eval_dir or self.run_dir / "eval") / PATHS_FILE
         return pd.read_parquet(p) if p.is_file() else None
 
 
 def load_run_eval(run_dir: str | Path) -> RunEval:
-    """Read runs/NAME/eval/summary.json and trials.parquet, or say which stage to run."""
+    """Read runs/NAME/eval/summary.json and trials.parquet, or say which stage to run.
+
+    An evaluation folder itself (runs/NAME/eval-shield from `crane eval --shield`) is read too; its
+    row is labelled NAME/eval-shield.
+    """
     run_dir = Path(run_dir)
     ev = run_dir / "eval"
+    label = run_dir.name or str(run_dir)
+    if (run_dir / SUMMARY_FILE).is_file() and not ev.is_dir():
+        ev, run_dir = run_dir, run_dir.parent
+        label = f"{run_dir.name}/{ev.name}"
     if not (ev / SUMMARY_FILE).is_file() or not (ev / TRIALS_FILE).is_file():
         raise CraneError(f"no evaluation at {ev}: run `crane eval --policy {run_dir}` first")
     try:
@@ -114,7 +124,7 @@ def load_run_eval(run_dir: str | Path) -> RunEval:
     if missing:
         raise CraneError(f"{ev / TRIALS_FILE} lacks columns {', '.join(missing)}: run `crane eval` "
                          f"for {run_dir} again")
-    return RunEval(run_dir, run_dir.name or str(run_dir), summary, trials)
+    return RunEval(run_dir, label, summary, trials, eval_dir=ev)
 
 
 def check_comparable(runs: Sequence[RunEval]) -> None:

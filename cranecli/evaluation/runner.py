@@ -56,6 +56,8 @@ TRIALS_SCHEMA = pa.schema(_KEY_FIELDS + [
     ("decision_ms_mean", pa.float64()), ("decision_ms_p99", pa.float64()),
     ("planning_ms", pa.float64()),
 ])
+# Only for a planner behind the lidar shield: decisions where the shield overrode its choice.
+SHIELD_FIELD = pa.field("shield_interventions", pa.int32())
 PATHS_SCHEMA = pa.schema(_KEY_FIELDS + [
     ("step", pa.int32()), ("theta", pa.float64()), ("r", pa.float64()), ("h", pa.float64()),
     ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()), ("operation", pa.int32()),
@@ -68,8 +70,11 @@ SPEED_COLUMNS = ("speed_slew", "speed_trolley", "speed_hoist")
 # --------------------------------------------------------------------------- planners
 
 
-def load_learned_policy(run_dir: str | Path) -> Planner:
-    """The trained policy of a run, via `cranecli.learn.policy.load_policy`, or a CraneError."""
+def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None) -> Planner:
+    """The trained policy of a run, via `cranecli.learn.policy.load_policy`, or a CraneError.
+
+    `shield_margin`: put the lidar shield (world/safety.py) in front of it, keeping this many
+    metres beyond the safety distance."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir() or not (run_dir / POLICY_FILE).is_file():
         raise CraneError(f"no policy at {run_dir}: run `crane train --run {run_dir}` first")
@@ -80,7 +85,9 @@ def load_learned_policy(run_dir: str | Path) -> Planner:
                          f"(cranecli.learn.policy: {e}); reinstall crane with `pip install -e .`") from None
     file_error = getattr(policy_files, "PolicyFileError", CraneError)
     try:
-        return policy_files.load_policy(run_dir)
+        if shield_margin is None:
+            return policy_files.load_policy(run_dir)
+        return policy_files.load_policy(run_dir, shield_margin=shield_margin)
     except CraneError:
         raise
     except file_error as e:
@@ -92,9 +99,10 @@ class PolicyFactory:
     """Picklable factory of a run's learned policy: each worker loads its own copy."""
 
     run_dir: str
+    shield_margin: float | None = None
 
     def __call__(self) -> Planner:
-        return load_learned_policy(self.run_dir)
+        return load_learned_policy(self.run_dir, self.shield_margin)
 
 
 REFERENCE_PLANNERS = ("grid",)
@@ -163,6 +171,8 @@ def run_episode(env: Any, planner: Planner, trial: Trial) -> TrialResult:
     t0 = time.perf_counter_ns()
     planner.reset(env, obs)
     reset_ns = time.perf_counter_ns() - t0
+    shielded = getattr(planner, "shield", None) is not None
+    overrides0 = getattr(planner, "interventions", 0)
     joints, clear, ops = [env.joints.copy()], [float(info["clearance"])], [-1]
     decide_ns, switches, energy = [], 0, 0.0
     outcome = "running"
@@ -179,8 +189,11 @@ def run_episode(env: Any, planner: Planner, trial: Trial) -> TrialResult:
         outcome = info["outcome"]
         if (terminated or truncated) and outcome == "running":  # defensive: the env always names it
             outcome = "timeout"
-    return _score(env, trial, np.array(joints), np.array(clear), np.array(ops), outcome,
-                  switches, energy, np.array(decide_ns, dtype=np.float64) / 1e6, reset_ns / 1e6)
+    result = _score(env, trial, np.array(joints), np.array(clear), np.array(ops), outcome,
+                    switches, energy, np.array(decide_ns, dtype=np.float64) / 1e6, reset_ns / 1e6)
+    if shielded:
+        result.row[SHIELD_FIELD.name] = int(planner.interventions - overrides0)
+    return result
 
 
 def _score(env: Any, trial: Trial, joints: np.ndarray, clear: np.ndarray, ops: np.ndarray,
@@ -438,8 +451,11 @@ def _drain_ray(ray: Any, actors: list, trials: Sequence[Trial], on_result: OnRes
 
 def results_tables(results: Sequence[TrialResult]) -> tuple[pa.Table, pa.Table]:
     """trials.parquet and paths.parquet as arrow tables, in the order of `results`."""
-    rows = {f.name: [r.row[f.name] for r in results] for f in TRIALS_SCHEMA}
-    trials = pa.Table.from_pydict(rows, schema=TRIALS_SCHEMA)
+    schema = TRIALS_SCHEMA
+    if results and all(SHIELD_FIELD.name in r.row for r in results):
+        schema = schema.append(SHIELD_FIELD)
+    rows = {f.name: [r.row[f.name] for r in results] for f in schema}
+    trials = pa.Table.from_pydict(rows, schema=schema)
     cols: dict[str, list[np.ndarray]] = {f.name: [] for f in PATHS_SCHEMA}
     for r in results:
         n = len(r.path["step"])
@@ -481,6 +497,8 @@ def summarise(trials: pa.Table, paths: pa.Table | None = None) -> dict[str, Any]
         "decision_ms_mean": mean,  # over every decision, like the p99
         "decision_ms_p99": p99,
         "planning_ms_mean": float(df["planning_ms"].mean()),
+        **({"shield_interventions_mean": float(df[SHIELD_FIELD.name].mean())}
+           if SHIELD_FIELD.name in df else {}),
         "success_by_world": {str(int(w)): float(g["success"].mean())
                              for w, g in df.groupby("world_id")},
     }
@@ -590,6 +608,7 @@ def _summary_header(plan: EvalPlan, wall_s: float) -> dict[str, Any]:
             "action_mode": planner.action_mode,
             "run": str(req.run_dir),
             "config_digest": config_digest(conf),
+            "shield_margin": getattr(getattr(planner, "shield", None), "margin", None),
             "config": conf,
             "inputs": inputs,
         },

@@ -1,7 +1,8 @@
 """Learning figures for `crane bench`: decision time, update time, replay bytes per step.
 
 Decision time: one deterministic action from a history window, batch 1, one thread (the planner's
-per-step cost on one CPU core). Update time: one optimisation step of the default profile's hybrid
+per-step cost on one CPU core); the shielded decision adds scoring the candidates and the shield's
+check of every lidar return. Update time: one optimisation step of the default profile's hybrid
 agent on a full-size batch (every network and the replay sampling included).
 """
 
@@ -14,6 +15,7 @@ import numpy as np
 import torch
 
 from ..world.reward import is_success, reward
+from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import profile_config
 from .replay import Episode, EpisodeReplay
@@ -56,6 +58,21 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
         for _ in range(200):
             agent.act(*win, explore=False, rng=rng)
         decisions.append((time.perf_counter() - t) / 200 * 1e3)
+    # The same decision behind the lidar shield: candidates scored, every return of a full scan
+    # (a random window hits on all 2048 rays: the worst case) checked against each move.
+    shield = LidarShield(cfg.env, 0.5)
+    scan = win[0][-1].reshape(cfg.env.lidar.rows, cfg.env.lidar.columns) * cfg.env.lidar.max_range
+
+    def shielded() -> None:
+        actions, scores, tiers = agent.candidates(*win)
+        shield.choose(scan, win[2][-1], agent.action_mode, actions, scores, tiers)
+
+    shielded_ms = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(200):
+            shielded()
+        shielded_ms.append((time.perf_counter() - t) / 200 * 1e3)
 
     if pinned is not None:
         pinned()
@@ -69,6 +86,7 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
             agent.update(rb.sample(cfg.batch_size))
         updates.append((time.perf_counter() - t) / 10 * 1e3)
     torch.set_num_threads(threads)
-    return {"decision_ms": statistics.median(decisions), "update_ms": statistics.median(updates),
+    return {"decision_ms": statistics.median(decisions),
+            "shielded_decision_ms": statistics.median(shielded_ms), "update_ms": statistics.median(updates),
             "update_batch": float(cfg.batch_size), "update_threads": float(cfg.torch_threads),
             "replay_bytes_per_step": rb.bytes_per_step()}

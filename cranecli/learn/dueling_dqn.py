@@ -149,6 +149,13 @@ class DuelingDQN:
         k = int(self.q(self.encoder(lid, vec)).argmax(dim=1).item())
         return k, np.array([k], dtype=np.float32)
 
+    @torch.inference_mode()
+    def candidates(self, lidar, state, achieved, goal):
+        """The actions a shield may choose among: all of Guo's actions, scored by their Q value."""
+        lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
+        q = self.q(self.encoder(lid, vec))[0].cpu().numpy()
+        return list(range(N_ACTIONS)), q, np.zeros(N_ACTIONS, dtype=int)
+
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(N_ACTIONS))
         return k, np.array([k], dtype=np.float32)

@@ -69,6 +69,22 @@ class HybridTD3:
         xs = x[0].cpu().numpy().astype(np.float32)
         return (k, xs), np.array([k, *xs], dtype=np.float32)
 
+    @torch.inference_mode()
+    def candidates(self, lidar, state, achieved, goal):
+        """The actions a shield may choose among (world/safety.py): (actions, scores, tiers).
+
+        Tier 0: each operation k at the actor's speed x_k, scored by Q1_k(s, x) (the greedy choice is
+        their argmax, the unshielded action). Tier 1: each operation reversed (-x_k), scored by
+        Q1_k(s, -x), for when no operation can go on the way the actor wants.
+        """
+        lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
+        h = self.encoder(lid, vec)
+        x = self.speed_map(self.actor(h))
+        q = self.q1(h.expand(2, -1), torch.cat([x, -x])).cpu().numpy()
+        xs = x[0].cpu().numpy().astype(np.float32)
+        actions = [(k, xs) for k in range(3)] + [(k, -xs) for k in range(3)]
+        return actions, np.concatenate([q[0], q[1]]), np.repeat([0, 1], 3)
+
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(3))
         x = self.speed_map(torch.as_tensor(rng.uniform(-1, 1, 3), dtype=torch.float32)).numpy().astype(np.float32)

@@ -16,6 +16,7 @@ from safetensors.torch import load_file, save_file
 
 from .. import __version__
 from ..artifacts import atomic_path, write_json
+from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import TrainConfig
 from .history import History
@@ -69,15 +70,25 @@ def load_agent(directory: str | Path, device: str = "cpu"):
 
 
 class LearnedPlanner:
-    """A trained agent behind the Planner protocol: deterministic, with its own scan history."""
+    """A trained agent behind the Planner protocol: deterministic, with its own scan history.
 
-    def __init__(self, agent, meta: dict[str, Any]):
-        self.agent, self.meta = agent, meta
-        self.name, self.action_mode = agent.name, agent.action_mode
+    With a `shield` (world/safety.py, beyond the paper) each decision is the best of the agent's
+    candidate actions (`agent.candidates`: its greedy action and a few alternatives, each with a
+    score) that the current scan predicts stays clear; `interventions` counts the decisions where
+    that differed from the greedy one.
+    """
+
+    def __init__(self, agent, meta: dict[str, Any], shield: LidarShield | None = None):
+        self.agent, self.meta, self.shield = agent, meta, shield
+        self.name = agent.name + ("+shield" if shield is not None else "")
+        self.action_mode = agent.action_mode
         self.config = meta["config"]
         env = agent.cfg.env
+        self._scan_shape = (env.lidar.rows, env.lidar.columns)
+        self._max_range = env.lidar.max_range
         self.history = History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
         self._rng = np.random.default_rng(0)  # unused by a deterministic policy; the API wants one
+        self.interventions = 0
 
     def reset(self, env: Any, obs: dict) -> None:
         self.history.reset(obs)
@@ -87,12 +98,25 @@ class LearnedPlanner:
         if self._started:
             self.history.push(obs)
         self._started = True
-        action, _ = self.agent.act(*self.history.window(), explore=False, rng=self._rng)
-        return action
+        if self.shield is None:
+            action, _ = self.agent.act(*self.history.window(), explore=False, rng=self._rng)
+            return action
+        lidar, state, achieved, goal = self.history.window()
+        actions, scores, tiers = self.agent.candidates(lidar, state, achieved, goal)
+        greedy = int(np.flatnonzero(tiers == 0)[np.argmax(scores[tiers == 0])])
+        scan = lidar[-1].reshape(self._scan_shape) * self._max_range
+        pick, _ = self.shield.choose(scan, achieved[-1], self.action_mode, actions, scores, tiers)
+        self.interventions += int(pick != greedy)
+        return actions[pick]
 
 
-def load_policy(run_dir: str | Path, device: str = "cpu") -> LearnedPlanner:
-    """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json)."""
+def load_policy(run_dir: str | Path, device: str = "cpu",
+                shield_margin: float | None = None) -> LearnedPlanner:
+    """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json).
+
+    `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it.
+    """
     torch.set_grad_enabled(True)
     agent, meta = load_agent(run_dir, device)
-    return LearnedPlanner(agent, meta)
+    shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
+    return LearnedPlanner(agent, meta, shield)

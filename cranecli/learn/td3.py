@@ -43,6 +43,11 @@ class TwinQ(nn.Module):
         return self.net(torch.cat([h, x], dim=-1)).squeeze(-1)
 
 
+# Which operations keep moving in the shield's fallbacks: one stopped, or two stopped.
+_STOP_MASKS = [np.array(m, dtype=np.float32) for m in
+               ([0, 1, 1], [1, 0, 1], [1, 1, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1])]
+
+
 class TD3:
     name = "td3"
     action_mode = "continuous"
@@ -73,6 +78,17 @@ class TD3:
                                      device=self.device)).clamp(-1, 1)
         xs = x.cpu().numpy().astype(np.float32)
         return xs, xs.copy()
+
+    @torch.inference_mode()
+    def candidates(self, lidar, state, achieved, goal):
+        """The actions a shield may choose among: the actor's (tier 0), then the actor's with one or
+        two operations stopped (tier 1), scored by closeness to the actor's (the policy file holds
+        no critic to score them with: the least change that is safe)."""
+        lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
+        x = self.actor(self.encoder(lid, vec))[0].cpu().numpy().astype(np.float32)
+        actions = [x] + [x * m for m in _STOP_MASKS]
+        scores = np.array([0.0] + [-float(np.abs(x * (1 - m)).sum()) for m in _STOP_MASKS])
+        return actions, scores, np.array([0] + [1] * len(_STOP_MASKS))
 
     def random_action(self, rng: np.random.Generator):
         x = rng.uniform(-1.0, 1.0, 3).astype(np.float32)

@@ -167,7 +167,7 @@ class TowerCraneEnv(gym.Env):
     def step(self, action):
         if self.scene is None:
             raise RuntimeError("call reset() before step()")
-        delta_cmd, ops, signs, op = self._command(action)
+        delta_cmd, ops, signs, op = command(self.action_mode, action, self.cfg)
         new = np.clip(self.joints + delta_cmd, self._low, self._high)
         moved = new - self.joints
         prev_ag = self.joints.copy()
@@ -206,26 +206,6 @@ class TowerCraneEnv(gym.Env):
                            else "timeout" if truncated else "running")
         return self._observation(), rew, terminated, truncated, info
 
-    def _command(self, action):
-        """Joint deltas asked for, which operations move, their signs, and the hybrid op index."""
-        ops = np.zeros(3, dtype=bool)
-        if self.action_mode == "hybrid":
-            k, x = int(action[0]), np.clip(np.asarray(action[1], dtype=np.float64), -1.0, 1.0)
-            sign = 1.0 if x[k] >= 0 else -1.0
-            speed = sign * max(abs(x[k]), self.cfg.speed_floor)
-            delta = np.zeros(3)
-            delta[k] = speed * self._max_step[k]
-            ops[k] = True
-            signs = np.zeros(3)
-            signs[k] = sign
-            return delta, ops, signs, k
-        if self.action_mode == "continuous":
-            x = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-            ops = np.abs(x) > self.cfg.moving_threshold
-            return x * self._max_step, ops, np.sign(x) * ops, -1
-        unit = DISCRETE_ACTIONS[int(action)]
-        return unit * np.asarray(self.crane.discrete_step), unit != 0, unit, int(action)
-
     def _observation(self) -> dict[str, np.ndarray]:
         scan = self.scene.scan(self.joints, self.np_random if self.cfg.lidar.noise_std > 0 else None)
         norm_joints = (self.joints - self._low) / (self._high - self._low)
@@ -261,6 +241,33 @@ class TowerCraneEnv(gym.Env):
             s.close()
         self._scenes.clear()
         self.scene = None
+
+
+def command(action_mode: str, action, cfg: EnvConfig):
+    """Joint deltas an action asks for, which operations move, their signs, and the hybrid op index.
+
+    A pure function of the action so that what judges a move before it is made (the lidar shield,
+    world/safety.py) reads it exactly as the env executes it.
+    """
+    crane = cfg.crane
+    max_step = np.asarray(crane.max_step)
+    ops = np.zeros(3, dtype=bool)
+    if action_mode == "hybrid":
+        k, x = int(action[0]), np.clip(np.asarray(action[1], dtype=np.float64), -1.0, 1.0)
+        sign = 1.0 if x[k] >= 0 else -1.0
+        speed = sign * max(abs(x[k]), cfg.speed_floor)
+        delta = np.zeros(3)
+        delta[k] = speed * max_step[k]
+        ops[k] = True
+        signs = np.zeros(3)
+        signs[k] = sign
+        return delta, ops, signs, k
+    if action_mode == "continuous":
+        x = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        ops = np.abs(x) > cfg.moving_threshold
+        return x * max_step, ops, np.sign(x) * ops, -1
+    unit = DISCRETE_ACTIONS[int(action)]
+    return unit * np.asarray(crane.discrete_step), unit != 0, unit, int(action)
 
 
 _INFO_DEFAULTS = {"collision": False, "shaping_cost": 0.0, "steps": 0}

@@ -48,6 +48,20 @@ def rotate_z(dirs: np.ndarray, angle: float) -> np.ndarray:
     return out
 
 
+def scan_points(scan: np.ndarray, origin: np.ndarray, cfg: LidarConfig, heading: float = 0.0,
+                dirs: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) world points of the returns of a scan (metres, (rows, cols)) cast from `origin`.
+
+    Rays that hit nothing (at max_range) give no point. The inverse of `Lidar.scan` up to noise
+    and quantisation: what a planner can know of the obstacles from its own sensor. `dirs`: the
+    fan of `ray_directions(cfg)`, when the caller keeps it.
+    """
+    dist = np.asarray(scan, dtype=np.float64).ravel()
+    hit = dist < cfg.max_range - 1e-3
+    fan = ray_directions(cfg) if dirs is None else dirs
+    return np.asarray(origin, dtype=np.float64) + rotate_z(fan[hit], heading) * dist[hit, None]
+
+
 class Lidar:
     """Casts the fan from an origin with `rayTestBatch`; all geometry precomputed once."""
 

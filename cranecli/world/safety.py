@@ -1,0 +1,83 @@
+"""A lidar safety shield: would a candidate move bring the load too close to what the lidar sees?
+
+Beyond the paper. The learned planners choose among a few candidate actions (their own first); the
+shield predicts, from the current scan alone, the load's clearance after each candidate move and
+lets a planner keep only those that stay clear of `safety_distance + margin`. It knows only what the
+planner observes (its own joints and scan; no world model), so a shielded planner stays a
+lidar-only planner. The margin covers what the scan cannot predict: a truck moving up to
+`dynamic_speed` metres in the step, and the gaps between rays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import EnvConfig
+from .env import command
+from .kinematics import clip_joints, lidar_origin, load_centre
+from .lidar import heading, ray_directions, scan_points
+
+
+def box_clearance(points: np.ndarray, centres: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
+    """(M,) distance from the nearest of `points` (N, 3) to each axis-aligned box (M centres)."""
+    if len(points) == 0:
+        return np.full(len(centres), np.inf)
+    gap = np.abs(points[None, :, :] - centres[:, None, :]) - np.asarray(half_extents)
+    return np.linalg.norm(np.maximum(gap, 0.0), axis=2).min(axis=1)
+
+
+def box_clearance_each(points: np.ndarray, centre: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point to one axis-aligned box."""
+    gap = np.abs(points - centre) - np.asarray(half_extents)
+    return np.linalg.norm(np.maximum(gap, 0.0), axis=1)
+
+
+class LidarShield:
+    """Predicted clearance of candidate moves from one scan; `safe` says which keep the margin."""
+
+    def __init__(self, cfg: EnvConfig, margin: float = 0.5):
+        if margin < 0:
+            raise ValueError(f"shield margin must be >= 0, got {margin}")
+        self.cfg, self.margin = cfg, float(margin)
+        self.required = cfg.safety_distance + self.margin
+        self._he = np.asarray(cfg.crane.load_half_extents)
+        self._dirs = ray_directions(cfg.lidar)
+
+    def clearances(self, scan: np.ndarray, joints: np.ndarray, action_mode: str,
+                   actions: list) -> np.ndarray:
+        """(M,) smallest predicted clearance along each action's move (its midpoint and its end).
+
+        Returns farther than any move could bring the load within the required clearance are
+        skipped; with none left an action's clearance is inf.
+        """
+        joints = np.asarray(joints, dtype=np.float64)
+        crane = self.cfg.crane
+        origin = lidar_origin(joints, crane, self.cfg.lidar.mount_height)
+        pts = scan_points(scan, origin, self.cfg.lidar, heading(self.cfg.lidar, joints), self._dirs)
+        deltas = np.stack([command(action_mode, a, self.cfg)[0] for a in actions])
+        ends = clip_joints(joints + deltas, crane)
+        mids = joints + 0.5 * (ends - joints)
+        centres = load_centre(np.concatenate([mids, ends]), crane)
+        # Only returns within reach of some move can decide anything: drop the rest first.
+        now = load_centre(joints, crane)
+        reach = np.linalg.norm(centres - now, axis=1).max() + self.required
+        pts = pts[box_clearance_each(pts, now, self._he) <= reach]
+        clear = box_clearance(pts, centres, self._he)
+        return np.minimum(clear[: len(actions)], clear[len(actions):])
+
+    def choose(self, scan: np.ndarray, joints: np.ndarray, action_mode: str, actions: list,
+               scores: np.ndarray, tiers: np.ndarray) -> tuple[int, np.ndarray]:
+        """Index of the action to take and the predicted clearances.
+
+        Among the safe candidates, the lowest tier first (tier 0: what the policy itself would
+        weigh), then the highest score (the policy's critic value); with none safe, the one that
+        keeps the most clearance.
+        """
+        clear = self.clearances(scan, joints, action_mode, actions)
+        ok = clear >= self.required
+        if not ok.any():
+            return int(np.argmax(clear)), clear
+        tiers, scores = np.asarray(tiers), np.asarray(scores, dtype=np.float64)
+        best_tier = tiers[ok].min()
+        pool = np.flatnonzero(ok & (tiers == best_tier))
+        return int(pool[np.argmax(scores[pool])]), clear
