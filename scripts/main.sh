@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up (if needed) and run the main job on its defaults: evaluate the committed reference policies
 # on the first 60 trials of the paper's protocol (repeat 0 of every test lift) and compare them with
-# the reference planner: the paper's Table 1 in minutes, in reports/quick/. The committed reference
+# the reference planner: the paper's Table 1 in minutes, in reports/quick/; then the same learned
+# policies behind the lidar shield (`crane eval --shield 0.5`), in reports/quick-shield/. The committed reference
 # itself stays untouched (copies are evaluated under runs/quick/). Without a committed reference it
 # generates the worlds and trains the hybrid planner with the default profile instead.
 set -euo pipefail
@@ -11,7 +12,7 @@ bash scripts/setup.sh
 [ -f data/worlds/test/manifest.json ] || crane gen-worlds
 TRIALS=${TRIALS:-60}
 if [ -d runs/reference ]; then
-  runs=()
+  runs=() shielded=()
   for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn grid; do
     ref="runs/reference/$name"
     [ -d "$ref" ] || continue
@@ -21,6 +22,8 @@ if [ -d runs/reference ]; then
       cp "$ref"/config.json "$ref"/policy.* "$dst"/ 2>/dev/null || true
       cp "$ref"/metrics.parquet "$ref"/evals.parquet "$dst"/ 2>/dev/null || true
       crane eval --policy "$dst" --trials "$TRIALS"
+      crane eval --policy "$dst" --trials "$TRIALS" --shield 0.5
+      shielded+=("$dst/eval-shield")
     elif [ "$name" = grid ]; then
       crane eval --planner grid --run-name "$dst" --trials "$TRIALS"
     else
@@ -29,6 +32,7 @@ if [ -d runs/reference ]; then
     runs+=("$dst")
   done
   crane compare "${runs[@]}" --out reports/quick
+  [ ${#shielded[@]} -eq 0 ] || crane compare "${shielded[@]}" runs/quick/grid --out reports/quick-shield
 else
   crane train
 fi

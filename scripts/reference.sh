@@ -27,12 +27,14 @@ train() {  # name, extra args...
 # Two at a time on two cores.
 train hybrid-td3 --algo hybrid-td3 --her near & train td3 --algo td3 --her near & wait
 train dueling-dqn --algo dueling-dqn --her near & train hybrid-td3-priority --algo hybrid-td3 --her priority & wait
-# The committed no-HER run stopped after 12 epochs (CPU time); the ablation compares epochs 0-11.
-train hybrid-td3-her-none --algo hybrid-td3 --her none --epochs 12
+train hybrid-td3-her-none --algo hybrid-td3 --her none
 
 [ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
 for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn; do
   crane eval --policy "$WORK/$name" --trials 600
+done
+for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn; do  # beyond the paper: the lidar shield
+  crane eval --policy "$WORK/$name" --trials 600 --shield 0.5
 done
 mkdir -p runs/reference
 for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn grid; do
@@ -40,13 +42,17 @@ for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn g
   for f in config.json policy.safetensors policy.json metrics.parquet evals.parquet; do
     [ -f "$WORK/$name/$f" ] && cp "$WORK/$name/$f" "$dst/"
   done
-  if [ -d "$WORK/$name/eval" ]; then
-    mkdir -p "$dst/eval"
-    cp "$WORK/$name"/eval/{summary.json,trials.parquet,paths.parquet} "$dst/eval/"
-  fi
+  for ev in eval eval-shield; do
+    if [ -d "$WORK/$name/$ev" ]; then
+      mkdir -p "$dst/$ev"
+      cp "$WORK/$name/$ev"/{summary.json,trials.parquet,paths.parquet} "$dst/$ev/"
+    fi
+  done
 done
 crane compare runs/reference/hybrid-td3 runs/reference/hybrid-td3-priority runs/reference/td3 \
   runs/reference/dueling-dqn runs/reference/grid --out reports/reference
+crane compare runs/reference/hybrid-td3/eval-shield runs/reference/hybrid-td3-priority/eval-shield \
+  runs/reference/td3/eval-shield runs/reference/dueling-dqn/eval-shield runs/reference/grid --out reports/reference-shield
 crane compare runs/reference/hybrid-td3-priority runs/reference/hybrid-td3 runs/reference/hybrid-td3-her-none \
   --out reports/reference-her-ablation
 # The committed no-HER run keeps no policy (only its eval): lean repository.
