@@ -39,8 +39,9 @@ def test_box_clearance_is_the_point_box_distance(seed):
     rng = np.random.default_rng(seed)
     pts = rng.uniform(-10, 10, (50, 3))
     centres, he = rng.uniform(-10, 10, (4, 3)), rng.uniform(0.2, 3, 3)
-    # Oracle: a point is a box of zero size.
-    want = box_box_distance(pts[None], np.zeros(3), centres[:, None], he).min(axis=1)
+    # Oracle: the distance to the box's closest point (each coordinate clamped into the box).
+    closest = np.clip(pts[None], centres[:, None] - he, centres[:, None] + he)
+    want = np.linalg.norm(pts[None] - closest, axis=2).min(axis=1)
     assert np.allclose(box_clearance(pts, centres, he), want)
     assert np.all(np.isinf(box_clearance(np.zeros((0, 3)), centres, he)))
 

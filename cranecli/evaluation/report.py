@@ -83,6 +83,7 @@ class RunEval:
     label: str  # the run folder's name: unique per row even when two runs share an algorithm
     summary: dict[str, Any]
     trials: pd.DataFrame
+    eval_dir: Path | None = None  # where summary and trials came from; default run_dir/eval
 
     @property
     def method(self) -> str:
@@ -91,8 +92,6 @@ class RunEval:
     @property
     def protocol(self) -> dict[str, Any]:
         return self.summary.get("protocol") or {}
-
-    eval_dir: Path | None = None  # default run_dir/eval
 
     def paths(self) -> pd.DataFrame | None:
         p = (self.eval_dir or self.run_dir / "eval") / PATHS_FILE

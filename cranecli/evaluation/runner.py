@@ -85,7 +85,7 @@ def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None)
                          f"(cranecli.learn.policy: {e}); reinstall crane with `pip install -e .`") from None
     file_error = getattr(policy_files, "PolicyFileError", CraneError)
     try:
-        if shield_margin is None:
+        if shield_margin is None:  # the plain call: a stand-in learner need not know the shield
             return policy_files.load_policy(run_dir)
         return policy_files.load_policy(run_dir, shield_margin=shield_margin)
     except CraneError:

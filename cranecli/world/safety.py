@@ -14,26 +14,21 @@ import numpy as np
 
 from .config import EnvConfig
 from .env import command
+from .geometry import box_box_distance
 from .kinematics import clip_joints, lidar_origin, load_centre
 from .lidar import heading, ray_directions, scan_points
 
 
 def box_clearance(points: np.ndarray, centres: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
-    """(M,) distance from the nearest of `points` (N, 3) to each axis-aligned box (M centres)."""
+    """(M,) distance from the nearest of `points` (N, 3) to each axis-aligned box (M centres); inf
+    with no points. A point is a box of size zero."""
     if len(points) == 0:
         return np.full(len(centres), np.inf)
-    gap = np.abs(points[None, :, :] - centres[:, None, :]) - np.asarray(half_extents)
-    return np.linalg.norm(np.maximum(gap, 0.0), axis=2).min(axis=1)
-
-
-def box_clearance_each(points: np.ndarray, centre: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
-    """(N,) distance from each point to one axis-aligned box."""
-    gap = np.abs(points - centre) - np.asarray(half_extents)
-    return np.linalg.norm(np.maximum(gap, 0.0), axis=1)
+    return box_box_distance(points[None], 0.0, np.asarray(centres)[:, None], half_extents).min(axis=1)
 
 
 class LidarShield:
-    """Predicted clearance of candidate moves from one scan; `safe` says which keep the margin."""
+    """Predicted clearance of candidate moves from one scan; `choose` picks among them."""
 
     def __init__(self, cfg: EnvConfig, margin: float = 0.5):
         if margin < 0:
@@ -61,7 +56,7 @@ class LidarShield:
         # Only returns within reach of some move can decide anything: drop the rest first.
         now = load_centre(joints, crane)
         reach = np.linalg.norm(centres - now, axis=1).max() + self.required
-        pts = pts[box_clearance_each(pts, now, self._he) <= reach]
+        pts = pts[box_box_distance(pts, 0.0, now, self._he) <= reach]
         clear = box_clearance(pts, centres, self._he)
         return np.minimum(clear[: len(actions)], clear[len(actions):])
 
