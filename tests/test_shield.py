@@ -162,7 +162,8 @@ def smoke_policy(tiny_set, tmp_path_factory) -> Path:
     return run
 
 
-def test_eval_with_the_shield_writes_its_own_folder_and_compares(smoke_policy, tiny_set, tmp_path):
+def test_eval_with_the_shield_writes_its_own_folder_and_compares(smoke_policy, tiny_set, tmp_path,
+                                                                  monkeypatch):
     base = ["eval", "--policy", str(smoke_policy), "--worlds", str(tiny_set / "test"), "--trials", "4",
             "--workers", "1"]
     assert runner.invoke(app, base).exit_code == 0
@@ -179,6 +180,10 @@ def test_eval_with_the_shield_writes_its_own_folder_and_compares(smoke_policy, t
     assert res.exit_code == 0, res.output
     table = pd.read_csv(out / "table.csv")
     assert f"{smoke_policy.name}/eval-shield" in set(table["run"])
+    monkeypatch.chdir(tmp_path)  # the default report folder is named after the rows, flat
+    res = runner.invoke(app, ["compare", str(smoke_policy), str(ev)])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "reports" / f"{smoke_policy.name}-vs-{smoke_policy.name}-eval-shield" / "table.md").is_file()
 
 
 @pytest.mark.parametrize("args, message", [
