@@ -296,3 +296,26 @@ def test_sector_closeness_reports_the_nearest_return_of_each_sector():
     assert enc(lid, torch.zeros(2, 3, 18)).shape == (2, enc.out_dim) and enc.out_dim == 16 + 18 + 16
     with pytest.raises(ValueError, match="must divide"):
         Encoder(NetConfig(channels=(4, 8, 8), lstm_hidden=16, lidar_sectors=7), 16, 128, 18)
+
+
+def test_goal_features_at_each_scale_and_the_one_step_speed():
+    """Scale 1 is the speed that lands the last step exactly (the env moves x_k max steps)."""
+    from cranecli.learn.networks import goal_feature_dim, goal_features
+
+    max_step = torch.tensor([np.radians(3.0), 2.0, 2.0], dtype=torch.float32)
+    ach = torch.tensor([[[1.0, 10.0, 4.0]]])
+    goal = torch.tensor([[1.0 + np.radians(1.5), 13.0, 3.1]], dtype=torch.float32)
+    f = goal_features(ach, goal, max_step, (25.0, 5.0, 1.0))[0, 0]
+    assert f.shape == (goal_feature_dim((25.0, 5.0, 1.0)),) == (15,)
+    d = goal[0] - ach[0, 0]
+    assert torch.allclose(f[:3], torch.sign(d))
+    assert torch.allclose(f[3:6], d / (25 * max_step))
+    assert torch.allclose(f[6:9], d / (5 * max_step))
+    assert torch.allclose(f[9:12], torch.tensor([0.5, 1.0, -0.45]))  # 3 m of trolley clips at 1 step
+    old = goal_features(ach, goal, max_step)  # (25, 5): the layout of runs saved before scale 1
+    assert torch.equal(old[0, 0], torch.cat([f[:9], f[12:]]))
+    # every profile trains with the 1-step term; the agent's input width follows the config
+    for profile in ("smoke", "default", "paper"):
+        cfg = profile_config(profile)
+        assert cfg.net.goal_scales == (25.0, 5.0, 1.0) and cfg.her.redraw_reached
+        assert make_agent(cfg).inputs.vec_dim == 6 + 15

@@ -10,20 +10,18 @@ import torch
 from torch import nn
 
 from ..world.config import EnvConfig
-from .networks import GOAL_FEATURES, STATE_DIM, Encoder, goal_features, init_orthogonal, mlp
+from .networks import STATE_DIM, Encoder, goal_feature_dim, goal_features, init_orthogonal, mlp
 
 
 class Inputs:
     """Converts numpy histories (replay batches or the acting window) into network inputs."""
 
-    vec_dim = STATE_DIM + GOAL_FEATURES
-
-    def __init__(self, env: EnvConfig, device: torch.device):
+    def __init__(self, env: EnvConfig, device: torch.device, goal_scales: tuple[float, ...] = (25.0, 5.0)):
         c = env.crane
+        self.goal_scales = tuple(float(s) for s in goal_scales)
+        self.vec_dim = STATE_DIM + goal_feature_dim(self.goal_scales)
         self.rows, self.cols = env.lidar.rows, env.lidar.columns
         self.device = device
-        self.low = torch.tensor(c.low, dtype=torch.float32, device=device)
-        self.span = torch.tensor(np.subtract(c.high, c.low), dtype=torch.float32, device=device)
         self.max_step = torch.tensor(c.max_step, dtype=torch.float32, device=device)
 
     def tensors(self, lidar: np.ndarray, state: np.ndarray, achieved: np.ndarray,
@@ -35,7 +33,7 @@ class Inputs:
         ach = torch.as_tensor(achieved, dtype=torch.float32, device=d)
         g = torch.as_tensor(goal, dtype=torch.float32, device=d)
         vec = torch.cat([torch.as_tensor(state, dtype=torch.float32, device=d),
-                         goal_features(ach, g, self.low, self.span, self.max_step)], dim=-1)
+                         goal_features(ach, g, self.max_step, self.goal_scales)], dim=-1)
         return lid, vec
 
     def batch(self, b: dict[str, np.ndarray], prefix: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,7 +82,7 @@ class TwinCriticNets:
     def __init__(self, cfg, device: torch.device, make_q):
         env, n = cfg.env, cfg.net
         self.cfg = cfg
-        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)
+        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs(env, device, n.goal_scales).vec_dim)
         h = self.encoder.out_dim
         self.q1, self.q2 = make_q(h, n.hidden), make_q(h, n.hidden)
         self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())

@@ -33,6 +33,9 @@ class NetConfig:
     # Beyond the paper: the nearest obstacle in each of this many azimuth sectors (1 - min range
     # over the sector's rays), joined to each frame's vector; 0 = off (the paper's inputs).
     lidar_sectors: int = 0
+    # Scales (in max steps) of the relative goal features (networks.goal_features). (25, 5) is what
+    # runs before the 1-step scale had; every profile adds 1: the speed that lands the last step.
+    goal_scales: tuple[float, ...] = (25.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,11 @@ class HERConfig:
     near_prob_early: float = 0.7
     near_prob_late: float = 0.3
     switch_epoch: int = 10  # the paper: after 10 epochs, prefer farther goals
+    # Beyond the paper: a hindsight goal the load already meets at the sampled step (within the goal
+    # tolerance) is redrawn, up to REDRAW_TRIES times, else the original goal is kept. Such a state
+    # never occurs (the episode would have ended) and teaching "every action reaches the goal" there
+    # blurred the critic near the goal (README, departures). Off in runs saved before it existed.
+    redraw_reached: bool = False
 
 
 @dataclass(frozen=True)
@@ -101,6 +109,8 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     # options, off in every profile: together they lifted continuous TD3 but the hybrid agent
     # stalled with them (README, departures).
     base = TrainConfig(profile=profile)
+    base = replace(base, net=replace(base.net, goal_scales=(25.0, 5.0, 1.0)),
+                   her=replace(base.her, redraw_reached=True))
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
@@ -209,6 +219,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (cfg.eval_tasks >= 0, "eval_tasks must be >= 0"),
         (cfg.torch_threads >= 1, "torch_threads must be >= 1"),
         (cfg.net.history >= 1, "net.history must be >= 1"),
+        (len(cfg.net.goal_scales) >= 1 and all(s > 0 for s in cfg.net.goal_scales),
+         "net.goal_scales must be one or more positive numbers"),
         (0 <= cfg.her.ratio <= 1, "her.ratio must lie in [0, 1]"),
         (cfg.her.near_window >= 1, "her.near_window must be >= 1"),
         (0 <= cfg.her.near_prob_early <= 1 and 0 <= cfg.her.near_prob_late <= 1,

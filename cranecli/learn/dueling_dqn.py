@@ -124,9 +124,9 @@ class DuelingDQN:
     def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):
         self.cfg, self.device = cfg, torch.device(device)
         env = cfg.env
-        self.inputs = Inputs(env, self.device)
+        self.inputs = Inputs(env, self.device, cfg.net.goal_scales)
         n = cfg.net
-        self.encoder = ResidualEncoder(n, env.lidar.rows, env.lidar.columns, Inputs.vec_dim)
+        self.encoder = ResidualEncoder(n, env.lidar.rows, env.lidar.columns, self.inputs.vec_dim)
         self.q = DuelingHead(self.encoder.out_dim, n.hidden)
         init_orthogonal(self.encoder)
         init_orthogonal(self.q)

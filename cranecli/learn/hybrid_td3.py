@@ -40,7 +40,7 @@ class HybridTD3:
     def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):
         self.cfg, self.device = cfg, torch.device(device)
         env = cfg.env
-        self.inputs = Inputs(env, self.device)
+        self.inputs = Inputs(env, self.device, cfg.net.goal_scales)
         self.floor = env.speed_floor
         self.nets = TwinCriticNets(cfg, self.device, MultiPassQ)
         nets = self.nets

@@ -16,31 +16,34 @@ from torch import nn
 
 from .config import NetConfig
 
-# Per-frame vector: the env's 6 state features (joints in [0, 1], previous signed motion) and 9 goal
-# features (see goal_features).
+# Per-frame vector: the env's 6 state features (joints in [0, 1], previous signed motion) and the goal
+# features (see goal_features: 3 + 3 per scale + 3).
 STATE_DIM = 6
-GOAL_FEATURES = 12
 
 
-def goal_features(achieved: torch.Tensor, goal: torch.Tensor, joint_low: torch.Tensor,
-                  joint_span: torch.Tensor, max_step: torch.Tensor) -> torch.Tensor:
-    """The goal relative to the load, coarse and fine, in joint space and in metres.
+def goal_feature_dim(scales: tuple[float, ...]) -> int:
+    return 3 * (2 + len(scales))
 
-    achieved (B, H, 3), goal (B, 3) -> (B, H, 12): the direction of each operation toward the goal
-    (sign), clip((g - a) / (25 max steps)) (coarse), clip((g - a) / (5 max steps)) (fine: resolves the
-    last steps), and the Cartesian offset / 40 m. A relative goal generalises across the site; the
-    absolute one did not learn at all (notes/learning-probe.md).
+
+def goal_features(achieved: torch.Tensor, goal: torch.Tensor, max_step: torch.Tensor,
+                  scales: tuple[float, ...] = (25.0, 5.0)) -> torch.Tensor:
+    """The goal relative to the load at several scales, in joint space and in metres.
+
+    achieved (B, H, 3), goal (B, 3) -> (B, H, 3 * (2 + len(scales))): the direction of each operation
+    toward the goal (sign), clip((g - a) / (s max steps)) for each scale s, and the Cartesian offset /
+    40 m. Scale 25 is coarse, 5 resolves the last steps, 1 (NetConfig.goal_scales) is the speed that
+    lands the last step exactly. A relative goal generalises across the site; the absolute one did
+    not learn at all (notes/learning-probe.md).
     """
     g = goal[:, None, :].expand_as(achieved)
     d = g - achieved
     sign = torch.sign(d)
-    coarse = torch.clamp(d / (25.0 * max_step), -1.0, 1.0)
-    fine = torch.clamp(d / (5.0 * max_step), -1.0, 1.0)
+    scaled = [torch.clamp(d / (s * max_step), -1.0, 1.0) for s in scales]
 
     def cart(j: torch.Tensor) -> torch.Tensor:
         return torch.stack([j[..., 1] * torch.cos(j[..., 0]), j[..., 1] * torch.sin(j[..., 0]), j[..., 2]], -1)
 
-    return torch.cat([sign, coarse, fine, (cart(g) - cart(achieved)) / 40.0], dim=-1)
+    return torch.cat([sign, *scaled, (cart(g) - cart(achieved)) / 40.0], dim=-1)
 
 
 class LidarTrunk(nn.Module):

@@ -56,7 +56,7 @@ class TD3:
     def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):
         self.cfg, self.device = cfg, torch.device(device)
         env = cfg.env
-        self.inputs = Inputs(env, self.device)
+        self.inputs = Inputs(env, self.device, cfg.net.goal_scales)
         self.nets = TwinCriticNets(cfg, self.device, TwinQ)
         nets = self.nets
         self.encoder, self.q1, self.q2, self.actor = nets.encoder, nets.q1, nets.q2, nets.actor
