@@ -50,7 +50,7 @@ class HERConfig:
     # Beyond the paper: a hindsight goal the load already meets at the sampled step (within the goal
     # tolerance) is redrawn, up to REDRAW_TRIES times, else the original goal is kept. Such a state
     # never occurs (the episode would have ended) and teaching "every action reaches the goal" there
-    # blurred the critic near the goal (README, departures). Off in runs saved before it existed.
+    # blurred the critic near the goal. Off in every profile: it trained far worse (README, departures).
     redraw_reached: bool = False
 
 
@@ -82,6 +82,11 @@ class TrainConfig:
     epsilon_start: float = 0.3
     epsilon_end: float = 0.05
     epsilon_decay_episodes: int = 300
+    # Beyond the paper (both 'off' here, so runs saved before them read back as they ran; every
+    # profile turns them on): an epsilon step of the hybrid agent also draws its speeds uniformly, and
+    # the TD3 actors' loss adds this weight times the squared pre-tanh activation (README, departures).
+    epsilon_random_speed: bool = False
+    actor_preact_penalty: float = 0.0
     grad_clip: float = 10.0
     eval_tasks: int = 30  # held-out tasks evaluated (deterministic policy) at each epoch end
     torch_threads: int = 2
@@ -110,7 +115,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     # stalled with them (README, departures).
     base = TrainConfig(profile=profile)
     base = replace(base, net=replace(base.net, goal_scales=(25.0, 5.0, 1.0)),
-                   her=replace(base.her, redraw_reached=True))
+                   epsilon_random_speed=True, actor_preact_penalty=1e-3)
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
@@ -215,6 +220,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (0 < cfg.gamma <= 1, "gamma must lie in (0, 1]"),
         (cfg.n_step >= 1, "n_step must be >= 1"),
         (0 <= cfg.polyak < 1, "polyak must lie in [0, 1)"),
+        (cfg.actor_preact_penalty >= 0, "actor_preact_penalty must be >= 0"),
         (cfg.policy_delay >= 1, "policy_delay must be >= 1"),
         (cfg.eval_tasks >= 0, "eval_tasks must be >= 0"),
         (cfg.torch_threads >= 1, "torch_threads must be >= 1"),
