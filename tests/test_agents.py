@@ -318,7 +318,7 @@ def test_goal_features_at_each_scale_and_the_one_step_speed():
     for profile in ("smoke", "default", "paper"):
         cfg = profile_config(profile)
         assert cfg.net.goal_scales == (25.0, 5.0, 1.0) and not cfg.her.redraw_reached
-        assert cfg.epsilon_random_speed and cfg.actor_preact_penalty > 0
+        assert cfg.epsilon_random_speed and cfg.actor_preact_penalty == 0
         assert make_agent(cfg).inputs.vec_dim == 6 + 15
 
 

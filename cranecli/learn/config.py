@@ -82,9 +82,10 @@ class TrainConfig:
     epsilon_start: float = 0.3
     epsilon_end: float = 0.05
     epsilon_decay_episodes: int = 300
-    # Beyond the paper (both 'off' here, so runs saved before them read back as they ran; every
-    # profile turns them on): an epsilon step of the hybrid agent also draws its speeds uniformly, and
-    # the TD3 actors' loss adds this weight times the squared pre-tanh activation (README, departures).
+    # Beyond the paper ('off' here, so runs saved before them read back as they ran): an epsilon step
+    # of the hybrid agent also draws its speeds uniformly (every profile turns it on), and the TD3
+    # actors' loss adds this weight times the squared pre-tanh activation (an option: 1e-3 trained
+    # worse, README, departures).
     epsilon_random_speed: bool = False
     actor_preact_penalty: float = 0.0
     grad_clip: float = 10.0
@@ -115,7 +116,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     # stalled with them (README, departures).
     base = TrainConfig(profile=profile)
     base = replace(base, net=replace(base.net, goal_scales=(25.0, 5.0, 1.0)),
-                   epsilon_random_speed=True, actor_preact_penalty=1e-3)
+                   epsilon_random_speed=True)
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
