@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from cranecli.learn.agents import make_agent
-from cranecli.learn.config import profile_config
+from cranecli.learn.config import apply_overrides, profile_config
 from cranecli.learn.history import History
 from cranecli.learn.policy import load_agent, save_policy
 from cranecli.learn.replay import EpisodeReplay
@@ -314,11 +314,13 @@ def test_goal_features_at_each_scale_and_the_one_step_speed():
     assert torch.allclose(f[9:12], torch.tensor([0.5, 1.0, -0.45]))  # 3 m of trolley clips at 1 step
     old = goal_features(ach, goal, max_step)  # (25, 5): the layout of runs saved before scale 1
     assert torch.equal(old[0, 0], torch.cat([f[:9], f[12:]]))
-    # every profile trains with the 1-step term; the agent's input width follows the config
+    # the options are off in every profile; the agent's input width follows the config
     for profile in ("smoke", "default", "paper"):
         cfg = profile_config(profile)
-        assert cfg.net.goal_scales == (25.0, 5.0, 1.0) and not cfg.her.redraw_reached
-        assert cfg.epsilon_random_speed and cfg.actor_preact_penalty == 0
+        assert cfg.net.goal_scales == (25.0, 5.0) and not cfg.her.redraw_reached
+        assert not cfg.epsilon_random_speed and cfg.actor_preact_penalty == 0
+        assert make_agent(cfg).inputs.vec_dim == 6 + 12
+        cfg = apply_overrides(cfg, ["net.goal_scales=[25,5,1]"])
         assert make_agent(cfg).inputs.vec_dim == 6 + 15
 
 
@@ -349,7 +351,7 @@ def test_hybrid_epsilon_step_draws_its_speeds_uniformly():
 def test_preact_penalty_pulls_a_saturated_actor_out_of_saturation(name):
     """A saturated tanh passes no gradient from the critic; the penalty still moves it back."""
     def preact_after(penalty):
-        agent = new_agent(name, actor_preact_penalty=penalty, policy_delay=1)
+        agent = new_agent(name, actor_preact_penalty=penalty, policy_delay=1, lr=1e-2)
         with torch.no_grad():
             agent.actor[-2].bias.fill_(8.0)  # the last Linear: every speed at tanh(8) ~ 1
         batch = fixed_batch(agent)
@@ -359,4 +361,4 @@ def test_preact_penalty_pulls_a_saturated_actor_out_of_saturation(name):
         with torch.no_grad():
             return agent.actor[:-1](agent.encoder(lid, vec)).abs().mean().item()
 
-    assert preact_after(1e-2) < preact_after(0.0) - 0.5
+    assert preact_after(1e-2) < preact_after(0.0) - 2.0

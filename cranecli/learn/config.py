@@ -33,8 +33,9 @@ class NetConfig:
     # Beyond the paper: the nearest obstacle in each of this many azimuth sectors (1 - min range
     # over the sector's rays), joined to each frame's vector; 0 = off (the paper's inputs).
     lidar_sectors: int = 0
-    # Scales (in max steps) of the relative goal features (networks.goal_features). (25, 5) is what
-    # runs before the 1-step scale had; every profile adds 1: the speed that lands the last step.
+    # Scales (in max steps) of the relative goal features (networks.goal_features). Adding 1 (the
+    # speed that lands the last step) is an option: it cured the priority run's near-goal timeouts
+    # but the near and none runs trained worse with it (README, departures).
     goal_scales: tuple[float, ...] = (25.0, 5.0)
 
 
@@ -82,10 +83,9 @@ class TrainConfig:
     epsilon_start: float = 0.3
     epsilon_end: float = 0.05
     epsilon_decay_episodes: int = 300
-    # Beyond the paper ('off' here, so runs saved before them read back as they ran): an epsilon step
-    # of the hybrid agent also draws its speeds uniformly (every profile turns it on), and the TD3
-    # actors' loss adds this weight times the squared pre-tanh activation (an option: 1e-3 trained
-    # worse, README, departures).
+    # Options beyond the paper, off in every profile (both trained worse, README, departures): an
+    # epsilon step of the hybrid agent also draws its speeds uniformly (P-DQN's random action), and
+    # the TD3 actors' loss adds this weight times the squared pre-tanh activation.
     epsilon_random_speed: bool = False
     actor_preact_penalty: float = 0.0
     grad_clip: float = 10.0
@@ -115,8 +115,6 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     # options, off in every profile: together they lifted continuous TD3 but the hybrid agent
     # stalled with them (README, departures).
     base = TrainConfig(profile=profile)
-    base = replace(base, net=replace(base.net, goal_scales=(25.0, 5.0, 1.0)),
-                   epsilon_random_speed=True)
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
