@@ -15,10 +15,11 @@ executed-k objective (-max_k Q_k) left those speeds untrained and the policy sta
 Speeds: the actor's tanh output u maps to x = sign(u) (floor + (1 - floor)|u|), the env's speed floor
 made differentiable, so no deterministic action can stall on a near-zero speed.
 
-Exploration: Gaussian noise (0.1) on u, epsilon-greedy over k (epsilon schedule in TrainConfig); with
-`epsilon_random_speed` (every profile) an epsilon step also draws its speeds uniformly, as P-DQN's
-random action does: with the actor's speeds at +-1 the critic never saw a partial step land.
-Actor loss adds `actor_preact_penalty` * the squared pre-tanh activation (common.TwinCriticNets.actor_out).
+Exploration: Gaussian noise (0.1) on u, epsilon-greedy over k (epsilon schedule in TrainConfig). Two
+options, off in every profile (both trained worse here, README): `epsilon_random_speed` makes an
+epsilon step draw its speeds uniformly too, as P-DQN's random action does (with the actor's speeds at
++-1 the critic never sees a partial step land); `actor_preact_penalty` adds its weight times the
+squared pre-tanh activation to the actor loss (common.TwinCriticNets.actor_out).
 Critic target: r^(n) + gamma^n max_k min(Q1'_k, Q2'_k)(s', x'), with target policy smoothing on u'.
 Stored action: [k, x_0, x_1, x_2] (the executed speeds after the map).
 """
