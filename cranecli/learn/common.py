@@ -13,13 +13,18 @@ from ..world.config import EnvConfig
 from .networks import STATE_DIM, Encoder, goal_feature_dim, goal_features, init_orthogonal, mlp
 
 
+def vec_dim(goal_scales: tuple[float, ...]) -> int:
+    """Width of the per-frame vector: state features plus the goal features at these scales."""
+    return STATE_DIM + goal_feature_dim(goal_scales)
+
+
 class Inputs:
     """Converts numpy histories (replay batches or the acting window) into network inputs."""
 
-    def __init__(self, env: EnvConfig, device: torch.device, goal_scales: tuple[float, ...] = (25.0, 5.0)):
+    def __init__(self, env: EnvConfig, device: torch.device, goal_scales: tuple[float, ...]):
         c = env.crane
         self.goal_scales = tuple(float(s) for s in goal_scales)
-        self.vec_dim = STATE_DIM + goal_feature_dim(self.goal_scales)
+        self.vec_dim = vec_dim(self.goal_scales)
         self.rows, self.cols = env.lidar.rows, env.lidar.columns
         self.device = device
         self.max_step = torch.tensor(c.max_step, dtype=torch.float32, device=device)
@@ -82,7 +87,7 @@ class TwinCriticNets:
     def __init__(self, cfg, device: torch.device, make_q):
         env, n = cfg.env, cfg.net
         self.cfg = cfg
-        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, Inputs(env, device, n.goal_scales).vec_dim)
+        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(n.goal_scales))
         h = self.encoder.out_dim
         self.q1, self.q2 = make_q(h, n.hidden), make_q(h, n.hidden)
         self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
