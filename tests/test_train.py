@@ -142,3 +142,34 @@ def test_set_overrides_reach_the_run_config(tiny_set, tmp_path):
     assert cfg["env"]["reward"]["proximity_penalty"] == 0.3 and cfg["her"]["near_window"] == 5
     res = smoke(tiny_set, run, "--resume", "--set", "epochs=9")
     assert res.exit_code != 0 and "--set cannot change a run on --resume" in res.output
+
+
+@pytest.mark.parametrize("which", ["target", "online"])
+def test_policy_file_holds_the_chosen_weights(tiny_set, tmp_path, which):
+    """Profiles write the target (Polyak-averaged) networks as the policy; `online` the stepped ones.
+    The per-epoch evaluation and best/ hold the same weights as the policy file."""
+    run = tmp_path / which
+    extra = () if which == "target" else ("--set", "policy_weights=online")
+    assert smoke(tiny_set, run, *extra).exit_code == 0
+    meta = json.loads((run / "policy.json").read_text())
+    assert meta["weights"] == which and meta["config"]["policy_weights"] == which
+    saved = load_file(str(run / "policy.safetensors"))
+    ckpt = torch.load(run / "checkpoints" / "last" / "agent.pt", weights_only=True)
+    for name in ("encoder", "q1", "actor"):
+        for key in ckpt[f"module.{name}"]:
+            want = ckpt[f"module.{name}_t" if which == "target" else f"module.{name}"][key]
+            other = ckpt[f"module.{name}" if which == "target" else f"module.{name}_t"][key]
+            assert torch.equal(saved[f"{name}.{key}"], want)
+            if key.endswith("weight"):
+                assert not torch.equal(want, other)  # the two really differ after training
+    assert set(load_file(str(run / "best" / "policy.safetensors"))) == set(saved)
+
+
+def test_old_configs_read_as_online_weights_and_bad_values_are_refused():
+    from cranecli.learn.config import TrainConfig, apply_overrides, validate
+    old = profile_config("default").to_dict()
+    del old["policy_weights"]  # a config written before the setting existed
+    assert TrainConfig.from_dict(old).policy_weights == "online"
+    assert {profile_config(p).policy_weights for p in ("smoke", "default", "paper")} == {"target"}
+    with pytest.raises(ValueError, match="policy_weights must be one of online, target"):
+        validate(apply_overrides(profile_config("default"), ["policy_weights=ema"]))

@@ -16,6 +16,7 @@ from ..world.config import EnvConfig, from_dict, to_dict
 ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
 HER_STRATEGIES = ("none", "near", "priority", "future")
 PROFILES = ("smoke", "default", "paper")
+POLICY_WEIGHTS = ("online", "target")
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,11 @@ class TrainConfig:
     epsilon_random_speed: bool = False
     actor_preact_penalty: float = 0.0
     grad_clip: float = 10.0
+    # Which weights the policy file (and the per-epoch held-out evaluation) holds: "online", the
+    # networks the optimiser steps (what every run before session 5 saved, hence the default when an
+    # old config is read), or "target", their Polyak averages. The profiles take "target": the same
+    # training gave 85.7% instead of 71.2% (default, priority) and 89.3% instead of 71.0% (README).
+    policy_weights: str = "online"
     eval_tasks: int = 30  # held-out tasks evaluated (deterministic policy) at each epoch end
     torch_threads: int = 2
     net: NetConfig = field(default_factory=NetConfig)
@@ -114,7 +120,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     # The jib-frame scan (env.lidar.frame=jib) and the sector features (net.lidar_sectors=16) are
     # options, off in every profile: together they lifted continuous TD3 but the hybrid agent
     # stalled with them (README, departures).
-    base = TrainConfig(profile=profile)
+    base = TrainConfig(profile=profile, policy_weights="target")
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
                        buffer_steps=1_000_000, eval_tasks=60, device="cuda", polyak=0.995,
@@ -234,6 +240,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
                                          or cfg.env.lidar.columns % cfg.net.lidar_sectors == 0),
          f"net.lidar_sectors must divide the lidar's {cfg.env.lidar.columns} columns"),
         (cfg.device in ("cpu", "cuda"), "device must be cpu or cuda"),
+        (cfg.policy_weights in POLICY_WEIGHTS, f"policy_weights must be one of {', '.join(POLICY_WEIGHTS)}"),
     ]
     for ok, message in checks:
         if not ok:

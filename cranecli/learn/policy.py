@@ -28,16 +28,29 @@ class PolicyFileError(Exception):
     """A policy file that is missing, corrupt or of another format."""
 
 
-def save_policy(agent, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
+def policy_weights(agent, which: str = "online") -> dict[str, Any]:
+    """The acting modules under their acting names: the online networks, or their target copies
+    (every agent keeps a Polyak-averaged `<name>_t` of each acting module)."""
+    if which == "online":
+        return agent.policy_modules()
+    if which != "target":
+        raise ValueError(f"policy weights must be online or target, got {which!r}")
+    every = agent.modules()
+    return {name: every[name + "_t"] for name in agent.policy_modules()}
+
+
+def save_policy(agent, directory: str | Path, extra: dict[str, Any] | None = None,
+                weights: str = "online") -> Path:
+    """Write the acting modules' weights (`weights`: online or target, see policy_weights)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     tensors = {f"{name}.{k}": v.detach().cpu().contiguous()
-               for name, m in agent.policy_modules().items() for k, v in m.state_dict().items()}
+               for name, m in policy_weights(agent, weights).items() for k, v in m.state_dict().items()}
     with atomic_path(directory / "policy.safetensors") as tmp:
         save_file(tensors, str(tmp), metadata={"algo": agent.name, "format_version": str(FORMAT_VERSION)})
     write_json(directory / "policy.json", {"format_version": FORMAT_VERSION, "algo": agent.name,
                                             "package_version": __version__, "config": agent.cfg.to_dict(),
-                                            **(extra or {})})
+                                            "weights": weights, **(extra or {})})
     return directory / "policy.safetensors"
 
 

@@ -10,7 +10,8 @@ The run folder describes itself (rl-baselines3-zoo style):
   config.json         the TrainConfig, command, seed, package version, world sets read (sha256)
   metrics.parquet     one row per training episode
   evals.parquet       one row per epoch: the deterministic policy on held-out tasks
-  policy.safetensors  + policy.json: the last policy (reloaded and checked as soon as it is written)
+  policy.safetensors  + policy.json: the last policy, the target networks by default (TrainConfig.policy_weights;
+                      reloaded and checked as soon as it is written)
   best/               the policy of the best epoch evaluation
   checkpoints/last/   what --resume needs
 """
@@ -37,7 +38,7 @@ from .agents import make_agent
 from .common import linear_schedule
 from .config import TrainConfig
 from .history import History
-from .policy import load_agent, save_policy
+from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
 
 CHECKPOINT_VERSION = 1
@@ -119,6 +120,13 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.agent = make_agent(cfg, self.device)
+        # With cfg.policy_weights == "target" the policy (file and held-out evaluation) is a second
+        # agent holding the target networks' weights; built under a forked RNG so that the
+        # training draws stay those of a run without it.
+        self.policy_agent = self.agent
+        if cfg.policy_weights != "online":
+            with torch.random.fork_rng(devices=[]):
+                self.policy_agent = make_agent(cfg, self.device)
         mode = self.agent.action_mode
         self.env = env or TowerCraneEnv(world_set=train_worlds, action_mode=mode, config=cfg.env,
                                         task_mode="sample")
@@ -223,14 +231,23 @@ class Trainer:
             plan.append({"world_id": w, "task_id": t, "seed": 10_000 + i})
         return plan
 
+    def _sync_policy_agent(self):
+        """The agent that acts as the run's policy, holding the weights the policy file gets."""
+        if self.policy_agent is not self.agent:
+            source = policy_weights(self.agent, self.cfg.policy_weights)
+            for name, module in self.policy_agent.policy_modules().items():
+                module.load_state_dict(source[name].state_dict())
+        return self.policy_agent
+
     def evaluate(self) -> dict[str, float]:
         if not self.eval_plan:
             return {}
+        agent = self._sync_policy_agent()
         torch.set_num_threads(1)
         outcomes, rets, steps = [], [], []
         rng = np.random.default_rng(0)  # not used by a deterministic policy
         for p in self.eval_plan:
-            res = run_episode(self.eval_env, self.agent, self.history, rng, seed=p["seed"], explore=False,
+            res = run_episode(self.eval_env, agent, self.history, rng, seed=p["seed"], explore=False,
                               options={"world_id": p["world_id"], "task_id": p["task_id"]})
             outcomes.append(res.outcome)
             rets.append(res.ret)
@@ -253,10 +270,11 @@ class Trainer:
         st.epoch = epoch + 1
         if ev and ev["eval_success"] > st.best_eval:
             st.best_eval = ev["eval_success"]
-            save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev})
+            save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev}, self.cfg.policy_weights)
         self._write_metrics()
         # The current policy too, so a run stopped early still has an evaluable last policy.
-        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False})
+        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False},
+                    self.cfg.policy_weights)
         self.save_checkpoint()
 
     # ------------------------------------------------------------------ artifacts
@@ -274,12 +292,12 @@ class Trainer:
     def _finish(self) -> None:
         """Write the last policy and prove it loads: reload it and compare actions on real inputs."""
         save_policy(self.agent, self.run_dir, {"episodes": self.state.episode, "best_eval": self.state.best_eval,
-                                               "final": True})
+                                               "final": True}, self.cfg.policy_weights)
         reloaded, _ = load_agent(self.run_dir, str(self.device))
         obs, _ = self.env.reset(seed=12345)
         self.history.reset(obs)
         win = self.history.window()
-        a1, _ = self.agent.act(*win, explore=False, rng=self.rng)
+        a1, _ = self._sync_policy_agent().act(*win, explore=False, rng=self.rng)
         a2, _ = reloaded.act(*win, explore=False, rng=self.rng)
         if not np.allclose(np.hstack([np.ravel(x) for x in _flat(a1)]),
                            np.hstack([np.ravel(x) for x in _flat(a2)]), atol=1e-5):
