@@ -3,7 +3,7 @@
 # on the first 60 trials of the paper's protocol (repeat 0 of every test lift) and compare them with
 # the reference planner: the paper's Table 1 in minutes, in reports/quick/; then the same learned
 # policies behind the lidar shield (`crane eval --shield 0.5`), in reports/quick-shield/. The committed reference
-# itself stays untouched (copies are evaluated under runs/quick/). Without a committed reference it
+# itself stays untouched (copies are evaluated under runs/quick/, which this script owns: --force). Without a committed reference it
 # generates the worlds and trains the hybrid planner with the default profile instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,11 +21,11 @@ if [ -d runs/reference ]; then
     if [ -f "$ref/policy.safetensors" ]; then
       cp "$ref"/config.json "$ref"/policy.* "$dst"/ 2>/dev/null || true
       cp "$ref"/metrics.parquet "$ref"/evals.parquet "$dst"/ 2>/dev/null || true
-      crane eval --policy "$dst" --trials "$TRIALS"
-      crane eval --policy "$dst" --trials "$TRIALS" --shield 0.5
+      crane eval --policy "$dst" --trials "$TRIALS" --force
+      crane eval --policy "$dst" --trials "$TRIALS" --shield 0.5 --force
       shielded+=("$dst/eval-shield")
     elif [ "$name" = grid ]; then
-      crane eval --planner grid --run-name "$dst" --trials "$TRIALS"
+      crane eval --planner grid --run-name "$dst" --trials "$TRIALS" --force
     else
       continue
     fi

@@ -11,13 +11,13 @@ cd "$(dirname "$0")/.."
 WORK=${WORK:-runs/work}
 WORLDS=${WORLDS:-$WORK/worlds}
 [ -f "$WORLDS/train/manifest.json" ] || crane gen-worlds --out "$WORLDS"
-for f in train/worlds.parquet train/tasks.parquet test/worlds.parquet test/tasks.parquet; do
+for f in {train,test,val}/{worlds,tasks}.parquet; do
   cmp -s "$WORLDS/$f" "data/worlds/$f" || { echo "fresh $f differs from data/worlds/$f" >&2; exit 1; }
 done
 
 train() {  # name, extra args...
   local name=$1; shift
-  local run="$WORK/$name" args=(--worlds "$WORLDS/train" --eval-worlds "$WORLDS/test" --threads 1 "$@")
+  local run="$WORK/$name" args=(--worlds "$WORLDS/train" --eval-worlds "$WORLDS/val" --threads 1 "$@")
   if [ -f "$run/checkpoints/last/state.json" ]; then
     crane train --run "$run" --resume "${args[@]}"
   else

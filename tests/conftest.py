@@ -42,7 +42,7 @@ def tiny_set(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("worlds")
     res = CliRunner().invoke(app, ["gen-worlds", "--out", str(out), "--seed", "3", "--train", "3",
-                                   "--test", "2", "--tasks", "4"])
+                                   "--test", "2", "--val", "2", "--tasks", "4"])
     assert res.exit_code == 0, res.output
     return out
 

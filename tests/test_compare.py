@@ -84,7 +84,7 @@ def test_fairness_rule_uses_only_commonly_solved_trials(tmp_path):
     assert table["success_rate"].tolist() == [0.4, 0.4]
     row_b = table.iloc[1]
     assert (row_b["mcnemar_b"], row_b["mcnemar_c"]) == (1, 1) and row_b["mcnemar_p"] == 1.0
-    assert table.iloc[0]["ci95_low"] == pytest.approx(wilson_interval(4, 10)[0])
+    assert table.iloc[0]["trial_ci95_low"] == pytest.approx(wilson_interval(4, 10)[0])
 
 
 def test_mcnemar_in_the_table_is_paired(tmp_path):
@@ -146,7 +146,7 @@ def test_compare_writes_table_and_figures(evaluated, tmp_path):
     out = tmp_path / "reports" / "r1"
     res = runner.invoke(app, ["compare", str(grid), str(greedy), "--out", str(out)])
     assert res.exit_code == 0, res.output
-    assert "commonly solved" in " ".join(res.output.split())
+    assert "trials every run solved" in " ".join(res.output.split())
     md = (out / "table.md").read_text()
     assert "grid" in md and "greedy" in md and "95% CI" in md
     csv = pd.read_csv(out / "table.csv")

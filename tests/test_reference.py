@@ -44,7 +44,8 @@ def test_reference_policy_retraces_its_committed_paths(name, tmp_path):
     assert res.exit_code == 0, res.output
     now_trials = pd.read_parquet(run / "eval" / "trials.parquet")
     committed_trials = pd.read_parquet(REFERENCE / name / "eval" / "trials.parquet")
-    assert list(now_trials.columns) == list(committed_trials.columns)
+    # drive_events was added after the references were evaluated; compare fills it from their paths.
+    assert [c for c in now_trials.columns if c != "drive_events"] == list(committed_trials.columns)
     keys = ["trial", "world_id", "task_id", "repeat", "env_seed"]
     pd.testing.assert_frame_equal(now_trials[keys], committed_trials[keys].head(TRIALS))
 

@@ -157,7 +157,7 @@ def test_the_greedy_candidate_is_the_agents_own_action(algo):
 def smoke_policy(tiny_set, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("shield") / "smoke"
     res = runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(tiny_set / "train"),
-                              "--eval-worlds", str(tiny_set / "test"), "--run", str(run)])
+                              "--eval-worlds", str(tiny_set / "val"), "--run", str(run)])
     assert res.exit_code == 0, res.output
     return run
 

@@ -23,7 +23,7 @@ runner = CliRunner()
 
 def smoke(tiny_set, run: Path, *extra: str):
     return runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(tiny_set / "train"),
-                               "--eval-worlds", str(tiny_set / "test"), "--run", str(run), *extra])
+                               "--eval-worlds", str(tiny_set / "val"), "--run", str(run), *extra])
 
 
 def test_smoke_run_writes_artifacts_that_load_back(tiny_set, tmp_path):
@@ -51,15 +51,15 @@ def _weights(agent):
 
 def test_resume_after_a_kill_gives_the_same_final_weights(tiny_set, tmp_path):
     cfg = profile_config("smoke")
-    full = prepare_run(cfg, tmp_path / "a", tiny_set / "train", tiny_set / "test", False, False, "test")
+    full = prepare_run(cfg, tmp_path / "a", tiny_set / "train", tiny_set / "val", False, False, "test")
     full.run()
     want = _weights(full.agent)
     full.close()
 
-    part = prepare_run(cfg, tmp_path / "b", tiny_set / "train", tiny_set / "test", False, False, "test")
+    part = prepare_run(cfg, tmp_path / "b", tiny_set / "train", tiny_set / "val", False, False, "test")
     part.run(stop_after_episodes=4)  # "killed" mid-epoch 1: the checkpoint is from episode 3
     part.close()
-    resumed = prepare_run(cfg, tmp_path / "b", tiny_set / "train", tiny_set / "test", True, False, "test")
+    resumed = prepare_run(cfg, tmp_path / "b", tiny_set / "train", tiny_set / "val", True, False, "test")
     assert resumed.state.episode == 3 and resumed.epsilon() == full.cfg.epsilon_start + \
         (3 / cfg.epsilon_decay_episodes) * (cfg.epsilon_end - cfg.epsilon_start)
     resumed.run()
@@ -75,7 +75,7 @@ def test_resume_after_a_kill_gives_the_same_final_weights(tiny_set, tmp_path):
 
 def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tiny_set, tmp_path):
     cfg = profile_config("smoke")
-    tr = prepare_run(cfg, tmp_path / "r", tiny_set / "train", tiny_set / "test", False, False, "test")
+    tr = prepare_run(cfg, tmp_path / "r", tiny_set / "train", tiny_set / "val", False, False, "test")
     tr.run(stop_after_episodes=3)  # epoch 0 done: checkpoint at episode 3
     before = (tmp_path / "r" / "checkpoints" / "last" / "state.json").read_text()
     with torch.no_grad():

@@ -318,4 +318,4 @@ def test_a_different_existing_set_needs_force(tmp_path: Path, small_sets: Path) 
     assert file_digests(out) == files
     assert gen("--out", str(out), "--seed", "9", *SMALL, "--force").exit_code == 0
     assert load_set(out / "train").manifest["seed"] == 9
-    assert sorted(p.name for p in out.iterdir()) == ["test", "train"]  # no temp leftovers
+    assert sorted(p.name for p in out.iterdir()) == ["test", "train", "val"]  # no temp leftovers

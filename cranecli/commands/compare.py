@@ -1,5 +1,6 @@
-"""`crane compare`: Table 1 (success with Wilson intervals and McNemar tests, other metrics over the
-trials every method solved) and the paper's figures, from evaluated runs. Logic: evaluation/report.py.
+"""`crane compare`: Table 1 (seeds of one configuration pooled, success with intervals over lifts,
+paired tests over lifts, other metrics over the trials every run solved) and the paper's figures,
+from evaluated runs. Logic: evaluation/report.py and evaluation/stats.py.
 """
 
 from __future__ import annotations
@@ -8,40 +9,56 @@ from pathlib import Path
 from typing import Annotated, List, Optional
 
 import typer
+from rich import box
 from rich.table import Table
 
 from ..errors import CraneError
 from ._common import console, user_errors
 
+EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
+
 
 @user_errors
 def compare(
     runs: Annotated[Optional[List[Path]], typer.Argument(
-        help="Evaluated run folders (runs/NAME with eval/ from `crane eval`); the first is the "
-             "reference of the paired McNemar tests.", show_default=False)] = None,
+        help="Evaluated run folders (runs/NAME with eval/ from `crane eval`), or evaluation folders "
+             "(runs/NAME/eval-shield, runs/NAME/suite). Runs whose configs differ only in the seed "
+             "are pooled into one row; the first row is the reference of the paired tests.",
+        show_default=False)] = None,
+    eval_name: Annotated[str, typer.Option(
+        "--eval", help="Which evaluation of each run folder to read: eval (the paper's protocol), "
+                       "eval-shield, suite (the generalisation suite) or suite-shield.")] = "eval",
     out: Annotated[Optional[Path], typer.Option(
-        help="Report folder for table.md, table.csv and figures/ (default reports/<A>-vs-<B>...).")
+        help="Report folder for table.md, table.csv and figures/ (default reports/<A>-vs-<B>...). "
+             "Only a folder that holds a crane report is replaced.")
     ] = None,
     worlds: Annotated[Optional[Path], typer.Option(
         help="World set to draw obstacles from in the path figure (default: the one the runs "
              "were evaluated on, as recorded in their summary.json).")] = None,
+    pool: Annotated[bool, typer.Option(
+        help="Pool runs that differ only in the seed into one row (--no-pool: a row per run).")] = True,
 ) -> None:
     """Compare evaluated methods on the same trials: the paper's Table 1 and Figs. 5, 6 and 8-9."""
-    from ..evaluation.report import HEADINGS, format_rows, load_run_eval, write_report
+    from ..evaluation.report import CONSOLE_HEADINGS, console_rows, load_run_eval, write_report
 
     if not runs:
         raise CraneError("give the evaluated runs to compare: `crane compare runs/A runs/B`")
-    loaded = [load_run_eval(r) for r in runs]
+    if eval_name not in EVAL_NAMES:
+        raise CraneError(f"--eval must be one of {', '.join(EVAL_NAMES)} (got {eval_name!r})")
+    loaded = [load_run_eval(r, eval_name) for r in runs]
     out = out or Path("reports") / "-vs-".join(r.label.replace("/", "-") for r in loaded)
-    report = write_report(loaded, out, worlds)
-    table = Table(title=f"crane compare: {report.n_common} trials solved by every method")
-    for col in HEADINGS:
-        table.add_column(col, justify="left" if col in ("run", "method") else "right")
-    for row in format_rows(report.table):
+    report = write_report(loaded, out, worlds, pool)
+    table = Table(title=f"crane compare ({report.out_dir / 'table.md'} has every column)",
+                  box=box.SIMPLE_HEAD, pad_edge=False)
+    for col in CONSOLE_HEADINGS:
+        table.add_column(col, justify="left" if col == "run" else "right", no_wrap=col != "run",
+                         overflow="fold")
+    for row in console_rows(report.table):
         table.add_row(*row)
     console.print(table)
-    console.print(f"success over all trials; the other means over the {report.n_common} commonly "
-                  f"solved trials (the paper's fairness rule); McNemar against {loaded[0].label}. "
-                  f"Written to {report.out_dir}: table.md, table.csv, " + ", ".join(report.figures))
+    first = report.table["run"].iloc[0]
+    console.print(f"95% intervals over lifts (and seeds); vs first: paired over lifts against {first}, "
+                  f"p: signed-rank; drive events: mean over the {report.n_common} trials every run "
+                  f"solved. Written to {report.out_dir}: table.md, table.csv, " + ", ".join(report.figures))
     for why in report.skipped:
         console.print(f"[yellow]skipped[/yellow] {why}")

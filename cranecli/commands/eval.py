@@ -2,7 +2,8 @@
 
 Test worlds x 10 tasks x 10 repeats (600 trials on the paper's set); the repeats differ in the
 moving obstacles' starting phases and the lidar noise seed, the same for every method. Writes
-RUN/eval/trials.parquet, paths.parquet and summary.json. The logic lives in cranecli.evaluation.
+RUN/eval/trials.parquet, paths.parquet and summary.json; with --suite, one such folder per world set
+under RUN/suite/. The logic lives in cranecli.evaluation.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import os
 import shlex
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, List, Optional
 
 import typer
 from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
@@ -22,11 +23,18 @@ from ..errors import CraneError
 from ._common import console, user_errors
 
 
+# The generalisation suite spends its trials on distinct lifts: the repeats of a lift nearly always
+# end alike: for a fixed budget of trials, one repeat of many lifts gives the tightest interval
+# (600 lifts x 1: about 0.06 wide against 0.17 for 60 x 10, README, evaluation).
+SUITE_REPEATS = 1
+
+
 @user_errors
 def eval_(
-    policy: Annotated[Optional[Path], typer.Option(
+    policy: Annotated[Optional[List[Path]], typer.Option(
         help="Run folder of a trained policy (runs/NAME, written by `crane train`); results go to "
-             "runs/NAME/eval.")] = None,
+             "runs/NAME/eval. Repeat it to evaluate several runs (e.g. the seeds of one "
+             "configuration) one after another.")] = None,
     planner: Annotated[Optional[str], typer.Option(
         help="Evaluate a built-in planner instead of a policy: `grid`, the full-knowledge "
              "joint-space grid search (an extra reference row that bounds the path length).")] = None,
@@ -35,10 +43,16 @@ def eval_(
     worlds: Annotated[Path, typer.Option(
         help="Held-out test sites written by `crane gen-worlds` (paper: 6 worlds x 10 lifts).")
     ] = Path("data/worlds/test"),
+    suite: Annotated[Optional[Path], typer.Option(
+        help="Instead of --worlds: the generalisation suite, a folder of world sets (every folder "
+             "under it holding a manifest.json, e.g. data/suite). Each set is evaluated into "
+             "runs/NAME/suite/<its path under the suite>, with --repeats 1 by default.")] = None,
     trials: Annotated[Optional[int], typer.Option(
         help="Trials to run: a prefix of the protocol in repeat-major order (the first "
              "worlds x tasks trials are repeat 0 of every lift). Default: the whole protocol, "
              "600 on the paper's set.")] = None,
+    repeats: Annotated[Optional[int], typer.Option(
+        help="Repeats of each lift in the protocol (paper: 10; the suite's default: 1).", min=1)] = None,
     workers: Annotated[Optional[int], typer.Option(
         help="Parallel episodes (one simulator per worker). Default: the number of CPU cores.")] = None,
     backend: Annotated[str, typer.Option(
@@ -56,32 +70,53 @@ def eval_(
         help="Beyond the paper: put the lidar safety shield in front of the --policy, keeping this "
              "many metres beyond the 0.5 m safety distance (0.5 is a good start). Each step takes "
              "the policy's best candidate action that its own scan predicts stays clear. Results go "
-             "to runs/NAME/eval-shield (compare that folder like a run).", min=0.0)] = None,
+             "to runs/NAME/eval-shield (suite-shield with --suite; compare that folder like a run).",
+        min=0.0)] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace an existing evaluation made from other inputs (another policy, "
+                        "world set, trial count, seed or option). The same inputs refresh it without.")
+    ] = False,
 ) -> None:
     """Run the Monte Carlo evaluation protocol and record every trial and every step of its path."""
-    from ..evaluation.report import wilson_interval
-    from ..evaluation.runner import (EvalRequest, PolicyFactory, execute, prepare,
-                                     reference_planner_factory)
+    from ..evaluation.protocol import REPEATS
+    from ..evaluation.runner import PolicyFactory, find_world_sets, reference_planner_factory
 
-    if (policy is None) == (planner is None):
+    if (not policy) == (planner is None):
         raise CraneError("give either --policy runs/NAME (a trained run) or --planner grid, not "
-                         + ("both" if policy is not None else "neither"))
-    if policy is not None:
+                         + ("both" if policy else "neither"))
+    if policy:
         if run_name is not None:
             raise CraneError("--run-name is for --planner; a policy's results go to its own run folder")
-        run_dir, factory = policy, PolicyFactory(str(policy), shield)
+        targets = [(p, PolicyFactory(str(p), shield)) for p in policy]
     else:
         if shield is not None:
             raise CraneError("--shield is for a learned --policy; the grid planner knows the site")
-        factory = reference_planner_factory(planner)
-        run_dir = run_name or Path("runs") / planner
+        targets = [(run_name or Path("runs") / planner, reference_planner_factory(planner))]
+    kind = "eval" if suite is None else "suite"
+    kind += "" if shield is None else "-shield"
+    sets = [(worlds, Path())] if suite is None else [(w, w.relative_to(suite)) for w in find_world_sets(suite)]
+    n_repeats = repeats or (REPEATS if suite is None else SUITE_REPEATS)
+    command = "crane " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    for run_dir, factory in targets:
+        rows = []
+        for world_path, rel in sets:
+            rows.append(_evaluate_one(factory, run_dir, world_path, run_dir / kind / rel, seed, trials,
+                                      n_repeats, workers, backend, address, lidar_noise, force, command))
+        if suite is not None:
+            _print_suite(run_dir / kind, rows)
+
+
+def _evaluate_one(factory, run_dir: Path, worlds: Path, out_dir: Path, seed: int,
+                  trials: Optional[int], repeats: int, workers: Optional[int], backend: str,
+                  address: Optional[str], lidar_noise: float, force: bool, command: str):
+    from ..evaluation.runner import EvalRequest, check_replace, execute, prepare
+
     request = EvalRequest(
-        factory=factory, worlds=worlds, out_dir=run_dir / ("eval" if shield is None else "eval-shield"),
-        run_dir=run_dir, seed=seed,
-        trials=trials, workers=workers if workers is not None else (os.cpu_count() or 1),
-        backend=backend, address=address, lidar_noise=lidar_noise,
-        command="crane " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+        factory=factory, worlds=worlds, out_dir=out_dir, run_dir=run_dir, seed=seed, trials=trials,
+        repeats=repeats, workers=workers if workers is not None else (os.cpu_count() or 1),
+        backend=backend, address=address, lidar_noise=lidar_noise, command=command)
     plan = prepare(request)
+    check_replace(plan, force)
     if len(plan.trials) % plan.per_repeat:
         console.print(f"[yellow]note:[/yellow] {len(plan.trials)} trials is not a whole number of "
                       f"repeats of the {plan.per_repeat} lifts: some lifts get one repeat more")
@@ -98,21 +133,56 @@ def eval_(
             progress.update(bar, advance=1, rate=f"{successes[0] / done:.0%}")
 
         summary = execute(plan, advance)
+    _print_summary(run_dir, plan.planner.name, summary, seed, out_dir)
+    return worlds, summary
+
+
+def _print_summary(run_dir: Path, name: str, summary: dict, seed: int, out_dir: Path) -> None:
+    from ..evaluation.report import wilson_interval
+
     res = summary["results"]
-    lo, hi = wilson_interval(res["successes"], res["trials"])
-    table = Table(title=f"crane eval: {plan.planner.name} ({res['trials']} trials, seed {seed})")
+    lo, hi = res["lift_ci95"]
+    tlo, thi = wilson_interval(res["successes"], res["trials"])
+    table = Table(title=f"crane eval: {run_dir} ({name}, {res['trials']} trials, seed {seed})")
     table.add_column("figure")
     table.add_column("value", justify="right")
-    table.add_row("success rate (95% CI)", f"{res['success_rate']:.1%} [{lo:.1%}, {hi:.1%}]")
+    table.add_row(f"success rate (95% CI over {res['lifts']} lifts)",
+                  f"{res['success_rate']:.1%} [{lo:.1%}, {hi:.1%}]")
+    table.add_row("  trial-level Wilson CI (repeats are not independent)", f"[{tlo:.1%}, {thi:.1%}]")
     for outcome, count in res["outcomes"].items():
         table.add_row(f"  {outcome}", str(count))
     for key, label in (("path_length", "path length (m)"), ("switches", "operation switches"),
-                       ("steps", "steps"), ("energy", "energy"), ("min_clearance", "min clearance (m)")):
+                       ("drive_events", "drive starts/stops/reversals"), ("steps", "steps"),
+                       ("energy", "energy (m, slew arc + trolley + hoist)"),
+                       ("min_clearance", "min clearance (m)")):
         v = res["mean_over_successes"][key]
         table.add_row(f"{label}, mean of solved", "-" if v is None else f"{v:.2f}")
     table.add_row("decision time (ms, mean / p99)",
                   f"{res['decision_ms_mean']:.3f} / {res['decision_ms_p99']:.3f}")
     table.add_row("planning time per trial (ms)", f"{res['planning_ms_mean']:.1f}")
     table.add_row("wall time (s)", f"{summary['execution']['wall_s']:.1f}")
-    table.add_row("written to", str(request.out_dir))
+    table.add_row("written to", str(out_dir))
+    console.print(table)
+
+
+def _print_suite(root: Path, rows: list) -> None:
+    """Per set and pooled (lifts resampled within each set) success of one run on the suite."""
+    import pandas as pd
+
+    from ..evaluation.report import load_run_eval
+    from ..evaluation.stats import bootstrap_interval, lift_matrix
+
+    pooled = load_run_eval(root)
+    m = lift_matrix([pooled.trials])
+    lo, hi = bootstrap_interval(m)
+    table = Table(title=f"crane eval: {root} (generalisation suite)")
+    for col in ("world set", "lifts", "trials", "success [95% CI over lifts]"):
+        table.add_column(col, justify="left" if col == "world set" else "right")
+    for worlds, summary in rows:
+        res = summary["results"]
+        a, b = res["lift_ci95"]
+        table.add_row(str(worlds), str(res["lifts"]), str(res["trials"]),
+                      f"{res['success_rate']:.1%} [{a:.1%}, {b:.1%}]")
+    table.add_row("pooled", str(m.rates.shape[1]), str(m.trials),
+                  f"{m.success_rate:.1%} [{lo:.1%}, {hi:.1%}]")
     console.print(table)

@@ -1,7 +1,10 @@
 """`crane gen-worlds`: draw the training and held-out test sites with their lifting tasks.
 
-Writes OUT/train (world ids 0..train-1) and OUT/test (ids after the training ones), each as
-worlds.parquet, tasks.parquet and manifest.json. The same options give byte-identical files.
+Writes OUT/train (world ids 0..train-1), OUT/test (ids after the training ones) and OUT/val (ids
+after the test ones), each as worlds.parquet, tasks.parquet and manifest.json. The same options give
+byte-identical files. Each split draws from a random stream of its own keyed by (seed, split,
+world id), so adding the validation split left train/ and test/ of every seed as they were: val/ is
+for choosing (epochs, options) during training, test/ is read only by `crane eval`.
 An existing set is only replaced when it was made with the same settings (regenerating it is
 then a no-op in content) or with --force, so a trained run never silently loses its worlds.
 """
@@ -24,19 +27,29 @@ from ..world.storage import MANIFEST_FILE, load_set, write_set
 from ._common import console, user_errors
 
 # Which random stream each set draws from: the test set never shares draws with training.
-SET_STREAMS = {"train": 0, "test": 1}
+SET_STREAMS = {"train": 0, "test": 1, "val": 2}
+SPLITS = ("train", "test", "val")
 # Manifest keys that say whether an existing set is the one these options would write.
 # (The schema version is checked by load_set itself.)
 IDENTITY_KEYS = ("set", "seed", "stream", "first_world_id", "n_worlds", "tasks_per_world",
                  "generator", "crane", "generator_constants")
 
 
-def _check_counts(seed: int, train: int, test: int, tasks: int) -> None:
-    for name, value in (("--train", train), ("--test", test), ("--tasks", tasks)):
+def _check_counts(seed: int, train: int, test: int, val: int, tasks: int) -> None:
+    for name, value in (("--train", train), ("--test", test), ("--val", val), ("--tasks", tasks)):
         if value < 1:
             raise CraneError(f"{name} must be at least 1 (got {value})")
     if seed < 0:
         raise CraneError(f"--seed must be a non-negative integer (got {seed})")
+
+
+def _parse_splits(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in SPLITS]
+    if not names or bad:
+        raise CraneError(f"--splits takes a comma-separated subset of {', '.join(SPLITS)} "
+                         f"(got {text!r})")
+    return names
 
 
 def _set_manifest(name: str, seed: int, first_id: int, n_worlds: int, n_tasks: int,
@@ -93,19 +106,31 @@ def gen_worlds(
     train: Annotated[int, typer.Option(
         help="Number of training sites (paper: 20), each with 12 static and 6 moving obstacles.")] = 20,
     test: Annotated[int, typer.Option(
-        help="Number of held-out test sites (paper: 6); their world ids follow the training ones.")] = 6,
+        help="Number of held-out test sites (paper: 6); their world ids follow the training ones. "
+             "Read only by `crane eval`.")] = 6,
+    val: Annotated[int, typer.Option(
+        help="Number of validation sites; their world ids follow the test ones. `crane train` "
+             "evaluates each epoch and picks best/ on them, never on the test sites.")] = 6,
     tasks: Annotated[int, typer.Option(
         help="Lifting tasks (start and goal load positions) drawn per site (paper: 10).")] = 10,
+    splits: Annotated[str, typer.Option(
+        help="Which splits to write, comma-separated (e.g. `test` for a generalisation-suite set: "
+             "the same test sites `--seed` gives with every split).")] = "train,test,val",
     force: Annotated[bool, typer.Option(
         "--force", help="Replace existing sets at OUT even if they are corrupt or were made with other settings.")
     ] = False,
 ) -> None:
     """Draw random construction sites (static buildings, moving trucks) and lifting tasks in them."""
-    _check_counts(seed, train, test, tasks)
+    _check_counts(seed, train, test, val, tasks)
+    wanted = _parse_splits(splits)
     cfg, crane = WorldGenConfig(), CraneConfig()
-    command = f"crane gen-worlds --seed {seed} --train {train} --test {test} --tasks {tasks}"
-    plan = [("train", 0, train), ("test", train, test)]
-    manifests = {name: _set_manifest(name, seed, first, n, tasks, cfg, crane, command)
+    # train/ and test/ do not depend on --val: their manifests (and so their digests) name only
+    # the options that made them, as they did before the validation split existed.
+    base = f"crane gen-worlds --seed {seed} --train {train} --test {test} --tasks {tasks}"
+    commands = {"train": base, "test": base, "val": f"{base} --val {val}"}
+    plan = [p for p in (("train", 0, train), ("test", train, test), ("val", train + test, val))
+            if p[0] in wanted]
+    manifests = {name: _set_manifest(name, seed, first, n, tasks, cfg, crane, commands[name])
                  for name, first, n in plan}
     for name, _, _ in plan:
         _check_existing(out / name, manifests[name], force)
@@ -115,7 +140,7 @@ def gen_worlds(
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())
     with Progress(*columns, console=console) as progress:
-        bar = progress.add_task("drawing sites", total=train + test)
+        bar = progress.add_task("drawing sites", total=sum(n for _, _, n in plan))
         for name, first, n in plan:
             progress.update(bar, description=f"drawing {name} sites")
             generated[name] = generate_set(n, tasks, seed, cfg, crane, first_world_id=first,

@@ -15,11 +15,94 @@ from ._common import console, user_errors
 from ..errors import CraneError
 
 
+def recorded_eval_worlds(run_dir: Path) -> Optional[Path]:
+    import json
+
+    try:
+        rec = json.loads((run_dir / "config.json").read_text()).get("eval_worlds")
+    except (OSError, ValueError, AttributeError):
+        raise CraneError(f"nothing to resume at {run_dir}: its config.json is missing or unreadable "
+                         "(run without --resume to start)") from None
+    return Path(rec["path"]) if isinstance(rec, dict) and rec.get("path") else None
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0 or len(set(seeds)) < len(seeds):
+        raise CraneError(f"--seeds takes distinct non-negative integers, comma-separated (got {text!r})")
+    return seeds
+
+
+def train_seeds(argv: list[str], run: Path, seeds: list[int], parallel: int, resume: bool) -> None:
+    """One ordinary `crane train` per seed in its own process, `parallel` at a time.
+
+    A child process per run (rather than a loop in this one) keeps every run exactly what a plain
+    `crane train --seed S --run NAME-sS` makes, torch threads and RNG state included. With
+    --resume, a seed whose run has a checkpoint resumes and the others start."""
+    import subprocess
+
+    base = list(argv)  # the options every seed shares
+    run.parent.mkdir(parents=True, exist_ok=True)
+    pending = list(seeds)
+    running: list[tuple[int, subprocess.Popen, object]] = []
+    failed = []
+    while pending or running:
+        while pending and len(running) < parallel:
+            s = pending.pop(0)
+            target = run.with_name(f"{run.name}-s{s}")
+            again = resume and (target / "checkpoints" / "last" / "state.json").is_file()
+            cmd = [sys.executable, "-m", "cranecli.cli", "train", *base, "--seed", str(s),
+                   "--run", str(target), *(["--resume"] if again else [])]
+            log = open(run.with_name(f"{run.name}-s{s}.log"), "a") if parallel > 1 else None
+            console.print(f"seed {s}: {'resuming' if again else 'training'} {target}"
+                          + (f" (output in {log.name})" if log else ""))
+            running.append((s, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT if log else None), log))
+        for item in list(running):
+            s, proc, log = item
+            if proc.poll() is None:
+                continue
+            running.remove(item)
+            if log:
+                log.close()
+            if proc.returncode:
+                failed.append(s)
+            console.print(f"seed {s}: {'failed' if proc.returncode else 'done'} (exit {proc.returncode})")
+        if running:
+            import time
+            time.sleep(0.5)
+    if failed:
+        raise CraneError(f"the runs of seeds {', '.join(map(str, failed))} failed: see their output "
+                         f"above or in {run.name}-s<seed>.log, then rerun with --resume")
+
+
+def validation_worlds(worlds: Path, eval_worlds: Optional[Path]) -> Optional[Path]:
+    """The per-epoch evaluation set: --eval-worlds, or the val/ beside --worlds; never a test set."""
+    from ..world.storage import read_manifest
+
+    if eval_worlds is not None and str(eval_worlds).lower() == "none":
+        return None
+    if eval_worlds is None:
+        eval_worlds = worlds.parent / "val"
+        if not (eval_worlds / "manifest.json").is_file():
+            raise CraneError(f"no validation set at {eval_worlds} (the val/ beside --worlds): write it "
+                             f"with `crane gen-worlds --out {worlds.parent}` (same --seed), or pass "
+                             "--eval-worlds PATH or --eval-worlds none")
+    if read_manifest(eval_worlds).get("set") == "test":
+        raise CraneError(f"{eval_worlds} is a test set, which only `crane eval` reads: evaluate each "
+                         "epoch on a validation set (--eval-worlds data/worlds/val)")
+    return eval_worlds
+
+
 @user_errors
 def train(
     worlds: Path = typer.Option(Path("data/worlds/train"), help="Training world set (from `crane gen-worlds`)."),
     eval_worlds: Optional[Path] = typer.Option(
-        Path("data/worlds/test"), help="Held-out world set evaluated at each epoch end ('none' to skip)."),
+        None, help="Validation world set evaluated at each epoch end, which also picks best/ "
+        "(default: the val/ beside --worlds, e.g. data/worlds/val; 'none' to skip). Test sets are "
+        "refused: they are read only by `crane eval`."),
     algo: str = typer.Option("hybrid-td3", help="hybrid-td3 (the paper), td3 (continuous) or dueling-dqn (Guo et al.)."),
     her: str = typer.Option("near", help="Hindsight relabelling: near (goals within 15 steps; trained the best "
                             "policy here), priority (the paper's schedule), future or none."),
@@ -27,6 +110,12 @@ def train(
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),
     seed: int = typer.Option(0, min=0, help="Seed of everything random in the run."),
+    seeds: Optional[str] = typer.Option(
+        None, help="Several seeds, comma-separated (e.g. 0,1,2): one ordinary, resumable run per seed "
+        "in --run with -s<seed> appended (runs/NAME-s0, runs/NAME-s1, ...), which `crane compare` pools."),
+    parallel: int = typer.Option(
+        1, min=1, help="With --seeds: how many seeds train at once, each in its own process (give each "
+        "--threads 1 on a small machine); their output goes to runs/NAME-s<seed>.log."),
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: the profile's; paper = cuda)."),
     threads: Optional[int] = typer.Option(None, min=1, help="Torch threads for updates (default: the profile's)."),
     run: Optional[Path] = typer.Option(None, help="Run folder (default runs/<algo>-<her>-s<seed>)."),
@@ -41,6 +130,19 @@ def train(
 
     from ..learn.config import apply_overrides, profile_config, validate
     from ..learn.run import prepare_run, run_training
+
+    if seeds is not None:
+        if run is None:
+            raise CraneError("--seeds needs --run runs/NAME: each seed trains into runs/NAME-s<seed>")
+        shared = [("--worlds", worlds), ("--eval-worlds", eval_worlds), ("--algo", algo), ("--her", her),
+                  ("--profile", profile), ("--epochs", epochs), ("--episodes-per-epoch", episodes_per_epoch),
+                  ("--device", device), ("--threads", threads)]
+        argv = [str(v) for name, value in shared if value is not None for v in (name, value)]
+        argv += [a for kv in (set_ or []) for a in ("--set", kv)] + (["--force"] if force else [])
+        train_seeds(argv, run, parse_seeds(seeds), parallel, resume)
+        return
+    if parallel != 1:
+        raise CraneError("--parallel is for --seeds: one run trains in one process")
 
     try:
         cfg = profile_config(profile, algo=algo, her_strategy=her, epochs=epochs,
@@ -57,7 +159,10 @@ def train(
         cfg = replace(cfg, device="cpu")
         console.print("[yellow]no CUDA device: the paper profile runs on the CPU (slowly)[/yellow]")
     run_dir = run or Path("runs") / f"{cfg.algo}-{cfg.her.strategy}-s{cfg.seed}"
-    ev = None if eval_worlds is None or str(eval_worlds).lower() == "none" else eval_worlds
+    if resume and eval_worlds is None:  # a resumed run keeps the set it was evaluated on
+        ev = recorded_eval_worlds(run_dir)
+    else:
+        ev = validation_worlds(worlds, eval_worlds)
 
     progress = Progress(TextColumn("[bold]epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("success {task.fields[success]}"), TextColumn("eval {task.fields[eval]}"),

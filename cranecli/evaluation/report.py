@@ -1,41 +1,53 @@
 """`crane compare`: the paper's Table 1 and figures from several runs' evaluations.
 
-Statistics, honestly: success rate over all trials with a 95% Wilson interval (it stays inside
-[0, 1] and keeps its coverage near 0 and 1, where the normal interval fails); every other metric
-only over the trials that every compared method solved (the paper's fairness rule: a method that
-gives up on hard lifts must not look efficient for it); and an exact McNemar test of each method's
-success against the first method's, on the paired trials (same situations, same seeds). Runs
-evaluated on different world sets or protocols are refused: their trials are not paired.
+Rows are configurations: runs whose training configs differ only in the seed (and torch threads)
+are pooled into one row. Statistics, honestly (evaluation/stats.py): the success rate with a 95%
+bootstrap interval over lifts (over seeds x lifts when pooled, lifts resampled within each world
+set), since the repeats of a lift are not independent; each row against the first paired over
+lifts (bootstrap interval of the difference, Wilcoxon signed-rank p). Trial-level figures stay as
+extra columns, labelled so: the Wilson interval over trials and, between single-seed rows, the exact
+McNemar test on paired trials. Every other metric only over the trials that every compared run
+solved (the paper's fairness rule: a method that gives up on hard lifts must not look efficient for
+it). Runs evaluated on different world sets or protocols are refused: their lifts are not paired.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
 
-from ..artifacts import atomic_dir
+from ..artifacts import atomic_dir, sha256_file
 from ..errors import CraneError
-from .runner import PATHS_FILE, SUMMARY_FILE, TRIALS_FILE
+from .metrics import drive_events
+from .runner import PATHS_FILE, SUMMARY_FILE, TRIALS_FILE, natural_key
+from .stats import LiftMatrix, bootstrap_interval, lift_matrix, paired_test
 
-KEY = ["world_id", "task_id", "repeat"]
+KEY = ["world_set", "world_id", "task_id", "repeat"]
 # (column of trials.parquet, table heading) of the metrics averaged over commonly solved trials.
 PAIRED_METRICS = [
     ("path_length", "path (m)"),
-    ("switches", "switches"),  # the paper's operation complexity
+    ("switches", "switches"),  # operation complexity, count 1 (evaluation/metrics.py)
+    ("drive_events", "drive events"),  # operation complexity, count 2: the paper's claim
     ("steps", "steps"),  # the paper's transportation time
-    ("energy", "energy"),
+    ("energy", "energy (m)"),
     ("decision_ms_mean", "decision (ms)"),
     ("planning_ms", "compute/trial (ms)"),  # optional: all planner time of a trial
 ]
-OPTIONAL_METRICS = ("planning_ms",)
-HEADINGS = ["run", "method", "success [95% CI]", "solved", "McNemar p", "b / c"] + \
-    [name for _, name in PAIRED_METRICS]
+OPTIONAL_METRICS = ("planning_ms", "drive_events")
+HEADINGS = ["run", "method", "seeds", "success [95% CI over lifts]", "per seed",
+            "vs first [95% CI]", "signed-rank p", "trial-level Wilson", "McNemar p (trials)",
+            "b / c"] + [name for _, name in PAIRED_METRICS]
+# The console's table: what fits 80 columns.
+CONSOLE_HEADINGS = ["run", "seeds", "success % [95% CI]", "vs 1st", "p", "drives"]
+# Config fields that do not make a different configuration (pooled over).
+POOLED_FIELDS = ("seed", "torch_threads")
 # summary.json protocol keys that must agree for trials to be paired.
 PROTOCOL_KEYS = ("seed", "trials", "repeats", "order", "lidar_noise", "max_steps",
                  "safety_distance", "goal_tolerance")
@@ -77,53 +89,135 @@ def mcnemar_exact(b: int, c: int) -> float:
 
 @dataclass
 class RunEval:
-    """One run's evaluation as compare reads it."""
+    """One run's evaluation as compare reads it: one eval folder, or a suite of them.
+
+    `trials` carries a `world_set` column (the world set's digest), so that lifts of different sets
+    never merge; `sets` maps each digest to (its name in the suite, its summary.json)."""
 
     run_dir: Path
     label: str  # the run folder's name: unique per row even when two runs share an algorithm
-    summary: dict[str, Any]
+    summary: dict[str, Any]  # the first world set's summary.json
     trials: pd.DataFrame
     eval_dir: Path | None = None  # where summary and trials came from; default run_dir/eval
+    sets: dict[str, tuple[str, dict[str, Any]]] = field(default_factory=dict)
 
     @property
     def method(self) -> str:
-        return str((self.summary.get("policy") or {}).get("name", self.label))
+        name = str((self.summary.get("policy") or {}).get("name", self.label))
+        conf = self.config() or {}
+        her = (conf.get("her") or {}).get("strategy") if isinstance(conf.get("her"), dict) else None
+        return f"{name} (HER {her})" if her and name.startswith("hybrid") else name
 
     @property
     def protocol(self) -> dict[str, Any]:
         return self.summary.get("protocol") or {}
 
+    @property
+    def first_set(self) -> str:
+        return str((self.protocol.get("worlds") or {}).get("digest"))
+
+    def config(self) -> dict[str, Any] | None:
+        """The run's training config (config.json's `config`), or None for a built-in planner."""
+        try:
+            conf = json.loads((self.run_dir / "config.json").read_text())
+        except (OSError, ValueError):
+            return None
+        if isinstance(conf, dict) and isinstance(conf.get("config"), dict):
+            return conf["config"]
+        return None
+
+    def train_worlds(self) -> str | None:
+        try:
+            conf = json.loads((self.run_dir / "config.json").read_text())
+            return str((conf.get("train_worlds") or {}).get("digest"))
+        except (OSError, ValueError, AttributeError):
+            return None
+
     def paths(self) -> pd.DataFrame | None:
-        p = (self.eval_dir or self.run_dir / "eval") / PATHS_FILE
-        return pd.read_parquet(p) if p.is_file() else None
+        """The first world set's paths.parquet, with the `world_set` column."""
+        folder = self.eval_dir or self.run_dir / "eval"
+        for digest, (name, _) in self.sets.items():
+            if digest == self.first_set:
+                folder = folder / name if name else folder
+        p = folder / PATHS_FILE
+        return pd.read_parquet(p).assign(world_set=self.first_set) if p.is_file() else None
 
 
-def load_run_eval(run_dir: str | Path) -> RunEval:
-    """Read runs/NAME/eval/summary.json and trials.parquet, or say which stage to run.
-
-    An evaluation folder itself (runs/NAME/eval-shield from `crane eval --shield`) is read too; its
-    row is labelled NAME/eval-shield.
-    """
-    run_dir = Path(run_dir)
-    ev = run_dir / "eval"
-    label = run_dir.name or str(run_dir)
-    if (run_dir / SUMMARY_FILE).is_file() and not ev.is_dir():
-        ev, run_dir = run_dir, run_dir.parent
-        label = f"{run_dir.name}/{ev.name}"
-    if not (ev / SUMMARY_FILE).is_file() or not (ev / TRIALS_FILE).is_file():
-        raise CraneError(f"no evaluation at {ev}: run `crane eval --policy {run_dir}` first")
+def _read_eval_folder(ev: Path, run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame]:
+    """summary.json and trials.parquet of one eval folder, verified against the recorded sha256."""
     try:
         summary = json.loads((ev / SUMMARY_FILE).read_text())
+        if not isinstance(summary, dict):
+            raise ValueError("summary.json is not an object")
+        recorded = (summary.get("files") or {}).get(TRIALS_FILE)
+        if recorded is not None and sha256_file(ev / TRIALS_FILE) != recorded:
+            raise CraneError(f"{ev / TRIALS_FILE} is not the file `crane eval` wrote (its sha256 "
+                             f"differs from summary.json's): run `crane eval` for {run_dir} again")
         trials = pd.read_parquet(ev / TRIALS_FILE)
+    except CraneError:
+        raise
     except Exception as e:  # json and pyarrow raise several types for damaged files
         raise CraneError(f"the evaluation at {ev} is unreadable ({e}): run `crane eval` for "
                          f"{run_dir} again") from None
-    missing = [c for c in KEY + ["success"] + [m for m, _ in PAIRED_METRICS]
+    missing = [c for c in KEY[1:] + ["success"] + [m for m, _ in PAIRED_METRICS]
                if c not in trials and c not in OPTIONAL_METRICS]
     if missing:
         raise CraneError(f"{ev / TRIALS_FILE} lacks columns {', '.join(missing)}: run `crane eval` "
                          f"for {run_dir} again")
-    return RunEval(run_dir, label, summary, trials, eval_dir=ev)
+    digest = str(((summary.get("protocol") or {}).get("worlds") or {}).get("digest"))
+    trials = trials.assign(world_set=digest)
+    if "drive_events" not in trials:
+        trials = _fill_drive_events(trials, ev, summary)
+    return summary, trials
+
+
+def _fill_drive_events(trials: pd.DataFrame, ev: Path, summary: dict[str, Any]) -> pd.DataFrame:
+    """Evaluations written before the count existed: compute it from their paths.parquet."""
+    p = ev / PATHS_FILE
+    max_step = ((summary.get("env") or {}).get("crane") or {}).get("max_step")
+    if not p.is_file() or max_step is None:
+        return trials
+    paths = pd.read_parquet(p, columns=["world_id", "task_id", "repeat", "step", "theta", "r", "h"])
+    counts = {key: drive_events(g.sort_values("step")[["theta", "r", "h"]].to_numpy(), max_step)
+              for key, g in paths.groupby(KEY[1:])}
+    return trials.assign(drive_events=[counts.get(k) for k in
+                                       zip(trials["world_id"], trials["task_id"], trials["repeat"])])
+
+
+def _suite_folders(root: Path) -> list[Path]:
+    return sorted((p.parent for p in root.rglob(SUMMARY_FILE)), key=natural_key) if root.is_dir() else []
+
+
+def load_run_eval(run_dir: str | Path, eval_name: str = "eval") -> RunEval:
+    """Read a run's evaluation, or say which stage to run.
+
+    `run_dir` is a run folder (its `eval_name` subfolder is read: eval, eval-shield, suite or
+    suite-shield), or an evaluation folder itself (labelled NAME/FOLDER). A suite folder holds one
+    evaluation per world set; its rows are read together, each set its own stratum.
+    """
+    run_dir = Path(run_dir)
+    ev = run_dir / eval_name
+    label = run_dir.name or str(run_dir)
+    if not ev.is_dir() and ((run_dir / SUMMARY_FILE).is_file() or _suite_folders(run_dir)):
+        ev, run_dir = run_dir, run_dir.parent
+        label = f"{run_dir.name}/{ev.name}"
+    elif eval_name != "eval":
+        label = f"{label}/{eval_name}"
+    folders = [ev] if (ev / SUMMARY_FILE).is_file() else _suite_folders(ev)
+    if not folders or any(not (f / TRIALS_FILE).is_file() for f in folders):
+        raise CraneError(f"no evaluation at {ev}: run `crane eval --policy {run_dir}` first")
+    sets: dict[str, tuple[str, dict[str, Any]]] = {}
+    frames = []
+    for f in folders:
+        summary, trials = _read_eval_folder(f, run_dir)
+        digest = str(trials["world_set"].iloc[0]) if len(trials) else str(f)
+        if digest in sets:
+            raise CraneError(f"{ev} holds two evaluations on one world set ({sets[digest][0]} and "
+                             f"{f.relative_to(ev)}): keep one")
+        sets[digest] = (str(f.relative_to(ev)) if f != ev else "", summary)
+        frames.append(trials)
+    first = sets[next(iter(sets))][1]
+    return RunEval(run_dir, label, first, pd.concat(frames, ignore_index=True), eval_dir=ev, sets=sets)
 
 
 def check_comparable(runs: Sequence[RunEval]) -> None:
@@ -135,19 +229,22 @@ def check_comparable(runs: Sequence[RunEval]) -> None:
     if dup:
         raise CraneError(f"runs named {', '.join(dup)} appear twice: compare each run once")
     first = runs[0]
-    d0 = (first.protocol.get("worlds") or {}).get("digest")
     for r in runs[1:]:
-        d = (r.protocol.get("worlds") or {}).get("digest")
-        if d != d0:
+        if set(r.sets) != set(first.sets):
+            theirs, ours = ", ".join(sorted(r.sets)), ", ".join(sorted(first.sets))
             raise CraneError(
                 f"{r.run_dir} and {first.run_dir} were evaluated on different world sets "
-                f"(digest {d} vs {d0}): evaluate both on the same --worlds before comparing them")
-        for key in PROTOCOL_KEYS:
-            if r.protocol.get(key) != first.protocol.get(key):
-                raise CraneError(
-                    f"{r.run_dir} and {first.run_dir} were evaluated with different protocols "
-                    f"({key} {r.protocol.get(key)} vs {first.protocol.get(key)}): rerun `crane eval` "
-                    "with the same --trials, --seed and --lidar-noise for both")
+                f"(digest {theirs} vs {ours}): evaluate both on the same --worlds (or --suite) "
+                "before comparing them")
+        for digest, (_, summary) in r.sets.items():
+            mine = summary.get("protocol") or {}
+            ref = first.sets[digest][1].get("protocol") or {}
+            for key in PROTOCOL_KEYS:
+                if mine.get(key) != ref.get(key):
+                    raise CraneError(
+                        f"{r.run_dir} and {first.run_dir} were evaluated with different protocols "
+                        f"({key} {mine.get(key)} vs {ref.get(key)}): rerun `crane eval` "
+                        "with the same --trials, --repeats, --seed and --lidar-noise for both")
         if not _same_keys(first.trials, r.trials):
             raise CraneError(f"{r.run_dir} and {first.run_dir} hold different trials although their "
                              "protocols agree: rerun `crane eval` for both")
@@ -159,11 +256,75 @@ def _same_keys(a: pd.DataFrame, b: pd.DataFrame) -> bool:
     return ka.shape == kb.shape and bool((ka == kb).all())
 
 
+# --------------------------------------------------------------------------- pooling seeds
+
+
+@dataclass
+class Row:
+    """One configuration of the table: one run, or the seeds of one config pooled."""
+
+    label: str
+    members: list[RunEval]
+
+    @property
+    def method(self) -> str:
+        return self.members[0].method
+
+    @property
+    def matrix(self) -> LiftMatrix:
+        return lift_matrix([m.trials for m in self.members])
+
+    @property
+    def seeds(self) -> list:
+        return [(m.config() or {}).get("seed") for m in self.members]
+
+
+def pool_key(r: RunEval) -> str:
+    """Runs with the same key are seeds of one configuration: the same training config apart from
+    POOLED_FIELDS, the same training worlds, method and evaluation (plain or shielded)."""
+    conf = r.config()
+    if conf is None:
+        return json.dumps(["run", r.label])
+    stripped = {k: v for k, v in conf.items() if k not in POOLED_FIELDS}
+    shield = (r.summary.get("policy") or {}).get("shield_margin")
+    return json.dumps(["config", stripped, r.train_worlds(), r.method, shield,
+                       r.eval_dir.name if r.eval_dir else "eval"], sort_keys=True, default=str)
+
+
+_SEED_SUFFIX = re.compile(r"-(s|seed)\d+(?=$|/)")
+
+
+def _row_label(members: list[RunEval]) -> str:
+    if len(members) == 1:
+        return members[0].label
+    stems = {_SEED_SUFFIX.sub("", m.label) for m in members}
+    return stems.pop() if len(stems) == 1 else f"{members[0].label} (+{len(members) - 1} seeds)"
+
+
+def pool_rows(runs: Sequence[RunEval], pool: bool = True) -> list[Row]:
+    """Group runs into rows in the order of their first member; refuses a seed given twice."""
+    groups: dict[str, list[RunEval]] = {}
+    for r in runs:
+        groups.setdefault(pool_key(r) if pool else r.label, []).append(r)
+    rows = []
+    for members in groups.values():
+        seeds = [(m.config() or {}).get("seed") for m in members]
+        if len(members) > 1 and len(set(map(str, seeds))) < len(seeds):
+            raise CraneError(f"{', '.join(str(m.run_dir) for m in members)} have the same config and "
+                             "the same seed: they are one run twice, compare one of them")
+        rows.append(Row(_row_label(members), members))
+    labels = [r.label for r in rows]
+    if len(set(labels)) < len(labels):  # two configurations whose names only differ in the seed
+        rows = [Row(f"{r.label} [{i}]" if labels.count(r.label) > 1 else r.label, r.members)
+                for i, r in enumerate(rows)]
+    return rows
+
+
 # --------------------------------------------------------------------------- the table
 
 
 def paired(runs: Sequence[RunEval]) -> pd.DataFrame:
-    """One row per trial key, a `success` column per run label (aligned on world, task, repeat)."""
+    """One row per trial key, a `success` column per run label (aligned on set, world, task, repeat)."""
     out = None
     for r in runs:
         col = r.trials[KEY + ["success"]].rename(columns={"success": r.label})
@@ -178,31 +339,47 @@ def common_solved(runs: Sequence[RunEval]) -> pd.DataFrame:
     return p.loc[mask, KEY].reset_index(drop=True)
 
 
-def comparison_table(runs: Sequence[RunEval]) -> tuple[pd.DataFrame, int]:
-    """Table 1: one row per run; and the number of commonly solved trials the means are over."""
+def comparison_table(runs: Sequence[RunEval], pool: bool = True) -> tuple[pd.DataFrame, int]:
+    """Table 1: one row per configuration; and the number of commonly solved trials the means are over."""
     check_comparable(runs)
+    rows = pool_rows(runs, pool)
     pairs = paired(runs)
     common = common_solved(runs)
-    base = pairs[runs[0].label].to_numpy(bool)
-    rows = []
-    for r in runs:
-        ok = pairs[r.label].to_numpy(bool)
-        n, k = len(ok), int(ok.sum())
-        lo, hi = wilson_interval(k, n)
-        row: dict[str, Any] = {"run": r.label, "method": r.method, "trials": n, "successes": k,
-                               "success_rate": k / n if n else float("nan"),
-                               "ci95_low": lo, "ci95_high": hi}
-        if r is runs[0]:
-            row.update({"mcnemar_b": None, "mcnemar_c": None, "mcnemar_p": None})
-        else:
-            b, c = int((base & ~ok).sum()), int((~base & ok).sum())
-            row.update({"mcnemar_b": b, "mcnemar_c": c, "mcnemar_p": mcnemar_exact(b, c)})
-        solved = r.trials.merge(common, on=KEY, how="inner")
+    ref = rows[0]
+    ref_m = ref.matrix
+    out = []
+    for row in rows:
+        m = row.matrix
+        lo, hi = bootstrap_interval(m)
+        n, k = m.trials, int(sum(int(t.trials["success"].sum()) for t in row.members))
+        tlo, thi = wilson_interval(k, n)
+        rec: dict[str, Any] = {
+            "run": row.label, "method": row.method, "seeds": len(row.members),
+            "seed_list": " ".join(str(s) for s in row.seeds), "lifts": m.rates.shape[1],
+            "world_sets": len(set(m.strata)), "trials": n, "successes": k,
+            "success_rate": m.success_rate, "ci95_low": lo, "ci95_high": hi,
+            "seed_rates": " ".join(f"{v:.3f}" for v in m.seed_rates),
+            "trial_ci95_low": tlo, "trial_ci95_high": thi,
+            "diff": None, "diff_ci95_low": None, "diff_ci95_high": None, "signed_rank_p": None,
+            "lifts_better": None, "lifts_worse": None,
+            "mcnemar_b": None, "mcnemar_c": None, "mcnemar_p": None}
+        if row is not ref:
+            t = paired_test(ref_m, m)
+            rec.update({"diff": t.difference, "diff_ci95_low": t.ci95_low, "diff_ci95_high": t.ci95_high,
+                        "signed_rank_p": t.wilcoxon_p, "lifts_better": t.lifts_better,
+                        "lifts_worse": t.lifts_worse})
+            if len(row.members) == 1 and len(ref.members) == 1:  # trials pair only seed to seed
+                base = pairs[ref.members[0].label].to_numpy(bool)
+                ok = pairs[row.members[0].label].to_numpy(bool)
+                b, c = int((base & ~ok).sum()), int((~base & ok).sum())
+                rec.update({"mcnemar_b": b, "mcnemar_c": c, "mcnemar_p": mcnemar_exact(b, c)})
+        solved = pd.concat([r.trials for r in row.members]).merge(common, on=KEY, how="inner")
         for col, _ in PAIRED_METRICS:
-            row[col] = float(solved[col].mean()) if len(solved) and col in solved else float("nan")
-        rows.append(row)
-    table = pd.DataFrame(rows)
-    for col in ("mcnemar_b", "mcnemar_c"):
+            vals = pd.to_numeric(solved[col], errors="coerce") if col in solved else pd.Series(dtype=float)
+            rec[col] = float(vals.mean()) if len(vals) and vals.notna().all() else float("nan")
+        out.append(rec)
+    table = pd.DataFrame(out)
+    for col in ("mcnemar_b", "mcnemar_c", "lifts_better", "lifts_worse"):
         table[col] = table[col].astype("Int64")  # counts, blank for the reference row
     return table, len(common)
 
@@ -213,28 +390,59 @@ def markdown_table(table: pd.DataFrame, n_common: int) -> str:
     for row in format_rows(table):
         lines.append("| " + " | ".join(row) + " |")
     first = table["run"].iloc[0]
-    lines += ["", f"Success rate over all {int(table['trials'].iloc[0])} trials with its 95% Wilson "
-                  f"interval. Path length, switches (operation complexity), steps (transportation "
-                  f"time), energy and decision time are means over the {n_common} trials that every "
-                  f"method solved (the paper's fairness rule). McNemar: exact two-sided test of "
-                  f"success against {first} on the paired trials; b = trials only {first} solved, "
-                  f"c = trials only the row's method solved."]
+    lifts, sets = int(table["lifts"].iloc[0]), int(table["world_sets"].iloc[0])
+    lines += ["", f"Success rate over all trials of a row's seeds, with its 95% percentile "
+                  f"bootstrap interval over the {lifts} lifts (world, task) of {sets} world "
+                  f"set{'s' if sets > 1 else ''} (lifts resampled within each set; and over the "
+                  f"row's seeds when it pools several): the repeats of a lift are not independent. "
+                  f"Per seed: each seed's success rate. vs first: the row's success rate minus "
+                  f"{first}'s, paired over lifts, with its bootstrap interval; signed-rank p: "
+                  f"Wilcoxon test over lifts of the per-lift rate differences. Trial-level columns "
+                  f"(Wilson interval over trials, exact McNemar test on paired trials between "
+                  f"single-seed rows, b = trials only {first} solved, c = only the row's) treat "
+                  f"trials as independent and are too narrow. Path length, switches (changes of "
+                  f"the set of moving operations), drive events (starts, stops and reversals of "
+                  f"each drive), steps (transportation time), energy (slew arc + trolley + hoist "
+                  f"metres) and decision time are means over the {n_common} trials that every "
+                  f"run solved (the paper's fairness rule)."]
     return "\n".join(lines) + "\n"
 
 
+def _pct(v: Any, signed: bool = False) -> str:
+    if v is None or pd.isna(v):
+        return "-"
+    return f"{v:+.1%}" if signed else f"{v:.1%}"
+
+
 def format_rows(table: pd.DataFrame) -> list[list[str]]:
-    """Rows of display strings under HEADINGS (shared by the rich table and the markdown)."""
+    """Rows of display strings under HEADINGS (the markdown's)."""
     out = []
     for _, r in table.iterrows():
-        p = r["mcnemar_p"]
-        first = p is None or pd.isna(p)
-        cells = [str(r["run"]), str(r["method"]),
-                 f"{r['success_rate']:.1%} [{r['ci95_low']:.1%}, {r['ci95_high']:.1%}]",
-                 f"{int(r['successes'])}/{int(r['trials'])}",
-                 "-" if first else f"{p:.3g}",
-                 "-" if first else f"{int(r['mcnemar_b'])} / {int(r['mcnemar_c'])}"]
+        first = r["diff"] is None or pd.isna(r["diff"])
+        mc = r["mcnemar_p"]
+        cells = [str(r["run"]), str(r["method"]), str(int(r["seeds"])),
+                 f"{_pct(r['success_rate'])} [{_pct(r['ci95_low'])}, {_pct(r['ci95_high'])}]",
+                 str(r["seed_rates"]),
+                 "-" if first else f"{_pct(r['diff'], True)} [{_pct(r['diff_ci95_low'], True)}, "
+                                   f"{_pct(r['diff_ci95_high'], True)}]",
+                 "-" if first else f"{r['signed_rank_p']:.3g}",
+                 f"[{_pct(r['trial_ci95_low'])}, {_pct(r['trial_ci95_high'])}]",
+                 "-" if mc is None or pd.isna(mc) else f"{mc:.3g}",
+                 "-" if mc is None or pd.isna(mc) else f"{int(r['mcnemar_b'])} / {int(r['mcnemar_c'])}"]
         cells += [_num(r[col]) for col, _ in PAIRED_METRICS]
         out.append(cells)
+    return out
+
+
+def console_rows(table: pd.DataFrame) -> list[list[str]]:
+    """Rows under CONSOLE_HEADINGS: the headline columns only."""
+    out = []
+    for _, r in table.iterrows():
+        first = r["diff"] is None or pd.isna(r["diff"])
+        out.append([str(r["run"]), str(int(r["seeds"])),
+                    f"{100 * r['success_rate']:.1f} [{100 * r['ci95_low']:.1f}, {100 * r['ci95_high']:.1f}]",
+                    "-" if first else f"{100 * r['diff']:+.1f}",
+                    "-" if first else f"{r['signed_rank_p']:.2g}", _num(r["drive_events"])])
     return out
 
 
@@ -254,26 +462,57 @@ class Report:
     skipped: list[str]  # figures not drawn, with why
 
 
+REPORT_MARKER = ".crane-report"  # written into every report folder: compare replaces only those
+REPORT_FILES = {"table.md", "table.csv", "figures", REPORT_MARKER}
+
+
+def check_report_target(out_dir: Path) -> None:
+    """Refuse an --out that is a file or a folder holding anything but a report compare wrote."""
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise CraneError(f"--out {out_dir} is a file: give a folder for the report")
+    names = {p.name for p in out_dir.iterdir()}
+    if names and REPORT_MARKER not in names and not names <= REPORT_FILES:
+        raise CraneError(f"--out {out_dir} holds files that are not a crane report "
+                         f"({', '.join(sorted(names - REPORT_FILES)[:3])}): choose another folder")
+
+
+def figure_views(rows: Sequence[Row]) -> list[RunEval]:
+    """Per row its first seed's evaluation on the first world set, labelled by the row: what the
+    per-task and path figures draw (they show situations, not statistics)."""
+    out = []
+    for row in rows:
+        m = row.members[0]
+        first = m.trials[m.trials["world_set"] == m.first_set]
+        out.append(RunEval(m.run_dir, row.label, m.summary, first, m.eval_dir, m.sets))
+    return out
+
+
 def write_report(runs: Sequence[RunEval], out_dir: str | Path,
-                 worlds: str | Path | None = None) -> Report:
+                 worlds: str | Path | None = None, pool: bool = True) -> Report:
     """table.md, table.csv and figures/*.png into out_dir, all or nothing.
 
     `worlds` overrides the world set the path figure draws obstacles from (by default the one
     recorded in the runs' summary.json, if it is still there with the same digest).
     """
     out_dir = Path(out_dir)
-    table, n_common = comparison_table(runs)
+    check_report_target(out_dir)
+    table, n_common = comparison_table(runs, pool)
+    rows = pool_rows(runs, pool)
+    views = figure_views(rows)
     drawn, skipped = [], []
     with atomic_dir(out_dir) as tmp:
+        (tmp / REPORT_MARKER).write_text("written by crane compare\n")
         (tmp / "table.md").write_text(markdown_table(table, n_common))
         table.assign(common_solved_trials=n_common).to_csv(tmp / "table.csv", index=False)
         fig_dir = tmp / "figures"
         fig_dir.mkdir()
-        for name, draw in (("learning_curves.png", learning_curves),
-                           ("path_length_per_task.png", path_length_per_task),
-                           ("lifting_paths.png", lifting_paths)):
-            why = draw(runs, fig_dir / name, worlds) if draw is lifting_paths else draw(runs, fig_dir / name)
-            (skipped.append(f"{name}: {why}") if why else drawn.append(f"figures/{name}"))
+        for name, why in (("learning_curves.png", lambda f: learning_curves(rows, f)),
+                          ("path_length_per_task.png", lambda f: path_length_per_task(views, f)),
+                          ("lifting_paths.png", lambda f: lifting_paths(views, f, worlds))):
+            reason = why(fig_dir / name)
+            (skipped.append(f"{name}: {reason}") if reason else drawn.append(f"figures/{name}"))
     return Report(table, n_common, out_dir, drawn, skipped)
 
 
@@ -322,45 +561,66 @@ def _her_label(run_dir: Path) -> str:
     return f" (HER {her})" if isinstance(her, str) else ""
 
 
-def learning_curves(runs: Sequence[RunEval], path: Path) -> str | None:
-    """Fig. 5: success per epoch of each run's training (and its eval rows, dashed)."""
-    curves = []
-    for r in runs:
-        mpath = r.run_dir / METRICS_FILE
-        if not mpath.is_file():
-            continue
-        try:
-            df = pd.read_parquet(mpath)
-        except Exception:  # an unreadable metrics file only costs its curve
-            continue
-        if not {"epoch", "success"} <= set(df.columns):
-            continue
-        for split, g in _metric_groups(df).items():
-            per_epoch = g.groupby("epoch")["success"].mean()
-            if len(per_epoch):
-                curves.append((f"{r.label}{_her_label(r.run_dir)}", split, per_epoch, len(curves)))
-        epath = r.run_dir / EVALS_FILE  # crane train's per-epoch held-out evaluation
-        if epath.is_file():
-            try:
-                ev = pd.read_parquet(epath)
-            except Exception:
-                ev = None
-            if ev is not None and {"epoch", "eval_success"} <= set(ev.columns):
-                curves.append((f"{r.label}{_her_label(r.run_dir)}", "held-out",
-                               ev.set_index("epoch")["eval_success"], len(curves)))
-    if not curves:
-        return f"no run has a readable {METRICS_FILE} with epoch and success columns"
-    fig, axes = _figure(1, 1, (7, 4.5))
+def _read_parquet(path: Path) -> pd.DataFrame | None:
+    try:
+        return pd.read_parquet(path) if path.is_file() else None
+    except Exception:  # an unreadable metrics file only costs its curve
+        return None
+
+
+def _held_out_name(run_dir: Path) -> str:
+    """What the per-epoch evaluation of a run ran on: `val` (validation) or the set's path name."""
+    try:
+        conf = json.loads((run_dir / "config.json").read_text())
+        where = Path(str((conf.get("eval_worlds") or {}).get("path", "")))
+    except (OSError, ValueError, AttributeError):
+        return "held-out"
+    return "validation" if where.name == "val" else f"held-out: {where.name or '?'}"
+
+
+def _per_epoch(frames: list[pd.Series]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Epochs every member reached, with the mean, min and max over members."""
+    df = pd.concat(frames, axis=1).dropna()
+    v = df.to_numpy(dtype=float)
+    return df.index.to_numpy(), v.mean(axis=1), v.min(axis=1), v.max(axis=1)
+
+
+def learning_curves(rows: Sequence[Row], path: Path) -> str | None:
+    """Fig. 5: per configuration, training success per epoch (thin) and the per-epoch held-out
+    (validation) success (thick), each the mean over its seeds with a min-max band."""
+    fig, axes = _figure(1, 1, (11, 4.8))
     ax = axes[0, 0]
-    colour = {}
-    for label, split, s, _ in curves:
-        colour.setdefault(label, f"C{len(colour)}")
-        ax.plot(s.index, s.to_numpy(dtype=float), "--" if split != "train" else "-",
-                color=colour[label], label=label if split == "train" else f"{label} ({split})")
+    drawn = 0
+    for i, row in enumerate(rows):
+        colour = f"C{i}"
+        train, held, where = [], [], set()
+        for m in row.members:
+            df = _read_parquet(m.run_dir / METRICS_FILE)
+            if df is not None and {"epoch", "success"} <= set(df.columns):
+                groups = _metric_groups(df)
+                g = groups.get("train", next(iter(groups.values())))
+                train.append(g.groupby("epoch")["success"].mean())
+            ev = _read_parquet(m.run_dir / EVALS_FILE)
+            if ev is not None and {"epoch", "eval_success"} <= set(ev.columns):
+                held.append(ev.set_index("epoch")["eval_success"])
+                where.add(_held_out_name(m.run_dir))
+        n = f" ({len(row.members)} seeds)" if len(row.members) > 1 and "seeds)" not in row.label else ""
+        label = f"{row.label}{_her_label(row.members[0].run_dir)}{n}"
+        for series, style, lw, what in ((train, ":", 1.0, "training episodes"),
+                                        (held, "-", 2.0, ", ".join(sorted(where)))):
+            if not series:
+                continue
+            x, mean, lo, hi = _per_epoch(series)
+            ax.plot(x, mean, style, color=colour, lw=lw, label=f"{label}: {what}")
+            if len(series) > 1:
+                ax.fill_between(x, lo, hi, color=colour, alpha=0.15 if lw > 1 else 0.07, lw=0)
+            drawn += 1
+    if not drawn:
+        return f"no run has a readable {METRICS_FILE} or {EVALS_FILE} with per-epoch success"
     ax.set(xlabel="epoch", ylabel="success rate", ylim=(-0.02, 1.02),
-           title="Learning curves: success per epoch (paper Fig. 5)")
+           title="Learning curves: mean over seeds, band = min-max over seeds (paper Fig. 5)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.savefig(path, dpi=110)
     return None
 
@@ -428,7 +688,7 @@ def _pick_lifts(runs: Sequence[RunEval], n: int) -> list[tuple[int, int, int]]:
     order = pd.concat([p[solved], p[~solved]]).drop_duplicates(subset=["world_id", "task_id"])
     # Spread the picks over worlds: the first lift of each world, then the second, ...
     order = order.assign(rank=order.groupby("world_id").cumcount()).sort_values(["rank", "world_id"])
-    return [tuple(int(v) for v in row) for row in order[KEY].head(n).to_numpy()]
+    return [tuple(int(v) for v in row) for row in order[KEY[1:]].head(n).to_numpy()]
 
 
 def _turn(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:

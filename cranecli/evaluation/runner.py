@@ -16,6 +16,7 @@ import logging
 import math
 import multiprocessing
 import os
+import re
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -35,7 +36,9 @@ from ..errors import CraneError
 from ..world.scene import quiet_stdout
 from ..world.config import EnvConfig, from_dict, to_dict
 from ..world.kinematics import joints_to_cartesian
+from .metrics import drive_events
 from .planner import Planner
+from .stats import agreement, bootstrap_interval, lift_matrix
 from .protocol import REPEATS, Trial
 
 PlannerFactory = Callable[[], Planner]
@@ -52,6 +55,7 @@ _KEY_FIELDS = [("trial", pa.int32()), ("world_id", pa.int32()), ("task_id", pa.i
 TRIALS_SCHEMA = pa.schema(_KEY_FIELDS + [
     ("env_seed", pa.int64()), ("outcome", pa.string()), ("success", pa.bool_()),
     ("steps", pa.int32()), ("path_length", pa.float64()), ("switches", pa.int32()),
+    ("drive_events", pa.int32()),
     ("energy", pa.float64()), ("min_clearance", pa.float64()), ("goal_error", pa.float64()),
     ("decision_ms_mean", pa.float64()), ("decision_ms_p99", pa.float64()),
     ("planning_ms", pa.float64()),
@@ -207,7 +211,8 @@ def _score(env: Any, trial: Trial, joints: np.ndarray, clear: np.ndarray, ops: n
         "repeat": trial.repeat, "env_seed": trial.env_seed,
         "outcome": outcome, "success": outcome == "reached", "steps": steps,
         "path_length": float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum()),
-        "switches": int(switches), "energy": float(energy),
+        "switches": int(switches), "drive_events": drive_events(joints, env.crane.max_step),
+        "energy": float(energy),
         "min_clearance": float(clear.min()),
         "goal_error": float(np.linalg.norm(xyz[-1] - goal_xyz)),
         "decision_ms_mean": float(decide_ms.mean()) if steps else math.nan,
@@ -482,13 +487,20 @@ def summarise(trials: pa.Table, paths: pa.Table | None = None) -> dict[str, Any]
     p99 = float(np.percentile(decisions, 99)) if decisions.size else float(df["decision_ms_p99"].max())
     mean = float(decisions.mean()) if decisions.size else float(df["decision_ms_mean"].mean())
     ok = df[df["success"]]
-    metrics = ("path_length", "switches", "steps", "energy", "min_clearance", "goal_error")
+    metrics = ("path_length", "switches", "drive_events", "steps", "energy", "min_clearance",
+               "goal_error")
 
     def means(frame) -> dict[str, float | None]:
         return {m: (float(frame[m].mean()) if len(frame) else None) for m in metrics}
 
+    one_set = df.assign(world_set="")
+    lifts = lift_matrix([one_set]) if len(df) else None
     return {
         "trials": int(len(df)),
+        "lifts": int(lifts.rates.shape[1]) if lifts is not None else 0,
+        # The interval to quote: bootstrap over lifts, the independent unit (evaluation/stats.py).
+        "lift_ci95": list(bootstrap_interval(lifts)) if lifts is not None else [0.0, 1.0],
+        "lifts_all_alike": agreement(one_set) if len(df) else None,
         "successes": int(df["success"].sum()),
         "success_rate": float(df["success"].mean()) if len(df) else 0.0,
         "outcomes": {o: int((df["outcome"] == o).sum()) for o in OUTCOMES},
@@ -531,6 +543,7 @@ class EvalRequest:
     run_dir: Path  # runs/NAME
     seed: int = 0
     trials: int | None = None  # None: the whole protocol
+    repeats: int = REPEATS  # protocol repeats per lift
     workers: int = 1
     backend: str = "local"
     address: str | None = None
@@ -551,6 +564,63 @@ class EvalPlan:
     world_digest: str
 
 
+def natural_key(path: Path) -> list:
+    """Sort key that orders seed-2 before seed-10."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(path))]
+
+
+def find_world_sets(root: str | Path) -> list[Path]:
+    """The world sets (folders holding a manifest.json) under a suite folder, sorted by path."""
+    from ..world.storage import MANIFEST_FILE
+
+    root = Path(root)
+    if not root.is_dir():
+        raise CraneError(f"no suite at {root}: give a folder of world sets written by `crane gen-worlds`")
+    sets = sorted((p.parent for p in root.rglob(MANIFEST_FILE)), key=natural_key)
+    if not sets:
+        raise CraneError(f"{root} holds no world set (no manifest.json under it): write them with "
+                         "`crane gen-worlds --splits test --seed S --out ROOT/seed-S`")
+    return sets
+
+
+def _identity(plan: "EvalPlan") -> dict[str, Any]:
+    """What makes two evaluations the same one: the same inputs give the same trials."""
+    req = plan.request
+    inputs = {name: sha256_file(req.run_dir / name)
+              for name in POLICY_INPUTS if (req.run_dir / name).is_file()}
+    return {"policy": plan.planner.name, "inputs": inputs, "worlds": plan.world_digest,
+            "trials": len(plan.trials), "seed": req.seed, "repeats": req.repeats,
+            "lidar_noise": req.lidar_noise,
+            "shield_margin": getattr(getattr(plan.planner, "shield", None), "margin", None)}
+
+
+def _identity_of_summary(summary: dict[str, Any]) -> dict[str, Any]:
+    proto, pol = summary.get("protocol") or {}, summary.get("policy") or {}
+    return {"policy": pol.get("name"), "inputs": pol.get("inputs") or {},
+            "worlds": (proto.get("worlds") or {}).get("digest"), "trials": proto.get("trials"),
+            "seed": proto.get("seed"), "repeats": proto.get("repeats"),
+            "lidar_noise": proto.get("lidar_noise"), "shield_margin": pol.get("shield_margin")}
+
+
+def check_replace(plan: "EvalPlan", force: bool) -> None:
+    """Refuse to replace an evaluation made from other inputs unless --force: it may be the only
+    record of a policy that is gone, and compare reads it."""
+    out = plan.request.out_dir
+    if force or not out.exists():
+        return
+    try:
+        old = json.loads((out / SUMMARY_FILE).read_text())
+    except (OSError, ValueError):
+        old = None
+    if not isinstance(old, dict):
+        raise CraneError(f"{out} exists but holds no readable evaluation: move it away or pass --force")
+    new, was = _identity(plan), _identity_of_summary(old)
+    diff = [k for k in new if new[k] != was.get(k)]
+    if diff:
+        raise CraneError(f"{out} holds an evaluation made from other inputs ({', '.join(diff)} differ): "
+                         "pass --force to replace it, or copy the run folder and evaluate the copy")
+
+
 def prepare(request: EvalRequest) -> EvalPlan:
     """Check every input and build the trial list, so a bad option fails before any work."""
     from ..world.storage import load_set
@@ -564,7 +634,7 @@ def prepare(request: EvalRequest) -> EvalPlan:
         raise CraneError(f"--lidar-noise must be a non-negative standard deviation in metres "
                          f"(got {request.lidar_noise})")
     ws = load_set(request.worlds)
-    protocol = build_protocol(ws, request.seed)
+    protocol = build_protocol(ws, request.seed, request.repeats)
     trials = select_trials(protocol, request.trials)
     planner = request.factory()
     return EvalPlan(request, trials, len(protocol), trials_per_repeat(protocol), planner,
@@ -594,7 +664,7 @@ def _summary_header(plan: EvalPlan, wall_s: float) -> dict[str, Any]:
             "trials": len(plan.trials),
             "protocol_trials": plan.protocol_size,
             "trials_per_repeat": plan.per_repeat,
-            "repeats": REPEATS,
+            "repeats": req.repeats,
             "order": "repeat-major",
             "seed": req.seed,
             "lidar_noise": req.lidar_noise,

@@ -95,7 +95,10 @@ class TrainConfig:
     # old config is read), or "target", their Polyak averages. The profiles take "target": the same
     # training gave 85.7% instead of 71.2% (default, priority) and 89.3% instead of 71.0% (README).
     policy_weights: str = "online"
-    eval_tasks: int = 30  # held-out tasks evaluated (deterministic policy) at each epoch end
+    # Validation lifts evaluated (deterministic policy) at each epoch end: 60 is every lift of the
+    # default val/ once (6 sites x 10 lifts). For the hybrid reference policy the lift draw leaves a
+    # 95% margin of +-0.09 at 60 lifts against +-0.13 at 30; the 60 cost 8.8 s per epoch (README).
+    eval_tasks: int = 60
     torch_threads: int = 2
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)

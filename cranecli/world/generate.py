@@ -252,7 +252,7 @@ def world_rngs(seed: int, stream: int, world_id: int) -> tuple[np.random.Generat
     """Independent generators for a world's obstacles and its tasks.
 
     Keyed by (seed, stream, world_id): a world is the same whatever the number of worlds or tasks
-    drawn beside it, and the stream (0 = train, 1 = test) keeps the held-out set independent.
+    drawn beside it, and the stream (0 = train, 1 = test, 2 = val) keeps each split independent.
     """
     if seed < 0 or stream < 0 or world_id < 0:
         raise CraneError(f"seed, stream and world id must be non-negative (got {seed}, {stream}, {world_id})")

@@ -1,0 +1,313 @@
+"""Lift-level statistics, pooled seeds, the validation split, the suite and operation counts."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.stats import bootstrap
+from typer.testing import CliRunner
+
+from cranecli.cli import app
+from cranecli.errors import CraneError
+from cranecli.evaluation.metrics import drive_events, motion_signs
+from cranecli.evaluation.report import (comparison_table, load_run_eval, pool_rows, wilson_interval,
+                                        write_report)
+from cranecli.evaluation.stats import (agreement, bootstrap_interval, lift_matrix, lift_rates,
+                                       paired_test)
+from cranecli.world.storage import load_set
+
+runner = CliRunner()
+MAX_STEP = np.array([0.05, 2.0, 2.0])
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+def trials_frame(lift_success: np.ndarray, repeats: int, world_set: str = "A",
+                 flip: np.ndarray | None = None) -> pd.DataFrame:
+    """Trials of len(lift_success) lifts (10 per world) x repeats; each repeat ends as its lift
+    does, except the (lift, repeat) cells set in `flip`."""
+    rows = []
+    for i, ok in enumerate(lift_success):
+        for rep in range(repeats):
+            s = bool(ok) != bool(flip is not None and flip[i, rep])
+            rows.append({"world_set": world_set, "world_id": i // 10, "task_id": i % 10,
+                         "repeat": rep, "success": s})
+    return pd.DataFrame(rows)
+
+
+def write_eval(root: Path, name: str, trials: pd.DataFrame, digest: str = "abc", seed: int | None = None,
+               config: dict | None = None, method: str = "hybrid-td3", train_digest: str = "t0") -> Path:
+    """A run folder with what compare reads: eval/summary.json, eval/trials.parquet, config.json."""
+    run = root / name
+    ev = run / "eval"
+    ev.mkdir(parents=True)
+    n = len(trials)
+    df = trials.drop(columns=["world_set"]).assign(
+        outcome=np.where(trials["success"], "reached", "collision"), path_length=np.full(n, 30.0),
+        switches=np.full(n, 4), drive_events=np.full(n, 8), steps=np.full(n, 20), energy=np.ones(n),
+        decision_ms_mean=np.full(n, 1.0))
+    df.to_parquet(ev / "trials.parquet")
+    protocol = {"seed": 0, "trials": n, "repeats": int(trials["repeat"].max()) + 1,
+                "order": "repeat-major", "lidar_noise": 0.0, "max_steps": 150, "safety_distance": 0.5,
+                "goal_tolerance": 1.0, "worlds": {"path": "nowhere", "digest": digest}}
+    (ev / "summary.json").write_text(json.dumps({"protocol": protocol, "policy": {"name": method}}))
+    if seed is not None:
+        conf = {"algo": method, "seed": seed, "torch_threads": 1, "her": {"strategy": "near"},
+                **(config or {})}
+        (run / "config.json").write_text(json.dumps({"config": conf, "seed": seed,
+                                                      "train_worlds": {"digest": train_digest}}))
+    return run
+
+
+# --------------------------------------------------------------------------- the interval
+
+
+def test_interval_of_agreeing_repeats_is_a_lift_count_interval():
+    rng = np.random.default_rng(1)
+    lifts = rng.random(60) < 0.8  # 48 of 60 lifts, every repeat alike
+    t = trials_frame(lifts, repeats=10)
+    m = lift_matrix([t])
+    lo, hi = bootstrap_interval(m)
+    k = int(lifts.sum())
+    wl, wh = wilson_interval(k, 60)  # the binomial interval of 60 lifts
+    tl, th = wilson_interval(10 * k, 600)  # the one that treats 600 trials as independent
+    assert m.success_rate == pytest.approx(k / 60)
+    assert abs((hi - lo) - (wh - wl)) < 0.2 * (wh - wl)
+    assert (hi - lo) > 2.5 * (th - tl)
+    assert agreement(t) == 1.0
+
+
+def test_one_seed_one_set_is_the_percentile_bootstrap_over_lifts():
+    rng = np.random.default_rng(2)
+    flip = rng.random((60, 5)) < 0.15
+    t = trials_frame(rng.random(60) < 0.7, repeats=5, flip=flip)
+    rates = lift_rates(t)["rate"].to_numpy()
+    lo, hi = bootstrap_interval(lift_matrix([t]))
+    ref = bootstrap((rates,), np.mean, method="percentile", n_resamples=20_000, random_state=0)
+    assert lo == pytest.approx(ref.confidence_interval.low, abs=0.012)
+    assert hi == pytest.approx(ref.confidence_interval.high, abs=0.012)
+
+
+def test_interval_is_reproducible_and_covers_the_estimate():
+    t = trials_frame(np.arange(40) % 3 > 0, repeats=2)
+    a, b = bootstrap_interval(lift_matrix([t])), bootstrap_interval(lift_matrix([t]))
+    assert a == b and a[0] <= lift_matrix([t]).success_rate <= a[1]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.booleans(), min_size=5, max_size=40), st.integers(1, 3))
+def test_interval_lies_in_the_unit_range_and_around_the_rate(lifts, seeds):
+    frames = [trials_frame(np.array(lifts) ^ (np.arange(len(lifts)) % (s + 2) == 0), 2) for s in range(seeds)]
+    m = lift_matrix(frames)
+    lo, hi = bootstrap_interval(m, resamples=2_000)
+    assert 0.0 <= lo <= m.success_rate + 1e-9 and m.success_rate - 1e-9 <= hi <= 1.0
+
+
+def test_pooled_seeds_widen_the_interval_by_their_spread():
+    rng = np.random.default_rng(3)
+    base = rng.random(60) < 0.7
+    same = [trials_frame(base, 2) for _ in range(3)]
+    spread = [trials_frame(base & (rng.random(60) < q), 2) for q in (1.0, 0.8, 0.6)]
+    w_same = np.diff(bootstrap_interval(lift_matrix(same)))[0]
+    w_spread = np.diff(bootstrap_interval(lift_matrix(spread)))[0]
+    assert w_spread > w_same
+
+
+def test_strata_keep_their_sizes():
+    """Stratified by world set: a set of all successes and one of all failures give exactly 0.5."""
+    t = pd.concat([trials_frame(np.ones(30, bool), 1, "A"), trials_frame(np.zeros(30, bool), 1, "B")])
+    lo, hi = bootstrap_interval(lift_matrix([t]))
+    assert lo == pytest.approx(0.5) and hi == pytest.approx(0.5)
+
+
+def test_paired_test_over_lifts():
+    rng = np.random.default_rng(4)
+    ref = rng.random(60) < 0.6
+    better = ref | (rng.random(60) < 0.5)
+    a, b = lift_matrix([trials_frame(ref, 3)]), lift_matrix([trials_frame(better, 3)])
+    t = paired_test(a, b)
+    assert t.difference == pytest.approx(better.mean() - ref.mean())
+    assert t.ci95_low > 0 and t.wilcoxon_p < 0.01 and t.lifts_worse == 0
+    same = paired_test(a, a)
+    assert same.difference == 0 and same.wilcoxon_p == 1.0 and same.ci95_low == same.ci95_high == 0
+
+
+# --------------------------------------------------------------------------- pooling in compare
+
+
+def test_compare_pools_seeds_of_one_config(tmp_path):
+    rng = np.random.default_rng(5)
+    runs = [write_eval(tmp_path, f"hyb-s{s}", trials_frame(rng.random(60) < 0.8, 2), seed=s)
+            for s in (0, 1)]
+    runs.append(write_eval(tmp_path, "td3-s0", trials_frame(rng.random(60) < 0.5, 2), seed=0,
+                           config={"algo": "td3"}, method="td3"))
+    out = tmp_path / "rep"
+    res = runner.invoke(app, ["compare", *map(str, runs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    csv = pd.read_csv(out / "table.csv")
+    assert csv["run"].tolist() == ["hyb", "td3-s0"] and csv["seeds"].tolist() == [2, 1]
+    assert csv["lifts"].tolist() == [60, 60] and csv["trials"].tolist() == [240, 120]
+    assert {"run", "method", "seeds", "lifts", "trials", "success_rate", "ci95_low",
+            "ci95_high"} <= set(csv.columns)
+    seed_rates = [float(v) for v in csv["seed_rates"].iloc[0].split()]
+    assert csv["success_rate"].iloc[0] == pytest.approx(np.mean(seed_rates), abs=1e-3)
+    assert pd.isna(csv["mcnemar_p"].iloc[1])  # trials do not pair between 2 seeds and 1
+    res = runner.invoke(app, ["compare", *map(str, runs), "--no-pool", "--out", str(tmp_path / "r2")])
+    assert res.exit_code == 0 and len(pd.read_csv(tmp_path / "r2" / "table.csv")) == 3
+
+
+def test_pooling_groups_by_config_minus_seed(tmp_path):
+    t = trials_frame(np.ones(20, bool), 1)
+    a = write_eval(tmp_path, "a-s0", t, seed=0)
+    b = write_eval(tmp_path, "a-s1", t, seed=1, config={"torch_threads": 2})  # threads pool too
+    c = write_eval(tmp_path, "b-s2", t, seed=2, config={"her": {"strategy": "priority"}})
+    d = write_eval(tmp_path, "a-s3", t, seed=3, train_digest="other worlds")
+    rows = pool_rows([load_run_eval(r) for r in (a, b, c, d)])
+    assert [len(r.members) for r in rows] == [2, 1, 1]
+    assert rows[0].label == "a" and rows[0].seeds == [0, 1]
+    twice = write_eval(tmp_path, "again", t, seed=0)
+    with pytest.raises(CraneError, match="same seed"):
+        pool_rows([load_run_eval(a), load_run_eval(twice)])
+
+
+def test_compare_refuses_mixed_world_sets(tmp_path):
+    t = trials_frame(np.ones(20, bool), 1)
+    a = write_eval(tmp_path, "a-s0", t, seed=0)
+    b = write_eval(tmp_path, "a-s1", t, seed=1, digest="elsewhere")
+    with pytest.raises(CraneError, match="different world sets"):
+        comparison_table([load_run_eval(a), load_run_eval(b)])
+    res = runner.invoke(app, ["compare", str(a), str(b), "--out", str(tmp_path / "rep")])
+    assert res.exit_code == 1 and "Traceback" not in res.output and not (tmp_path / "rep").exists()
+
+
+def test_compare_out_refuses_what_it_did_not_write(tmp_path):
+    t = trials_frame(np.ones(20, bool), 1)
+    a = write_eval(tmp_path, "a", t)
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "mine.txt").write_text("keep me")
+    res = runner.invoke(app, ["compare", str(a), "--out", str(notes)])
+    assert res.exit_code == 1 and "not a crane report" in res.output
+    assert (notes / "mine.txt").read_text() == "keep me"
+    res = runner.invoke(app, ["compare", str(a), "--out", str(notes / "mine.txt")])
+    assert res.exit_code == 1 and "is a file" in res.output
+    out = tmp_path / "rep"
+    for _ in range(2):  # its own report is replaced
+        res = runner.invoke(app, ["compare", str(a), "--out", str(out)])
+        assert res.exit_code == 0, res.output
+
+
+def test_compare_refuses_an_edited_trials_table(tmp_path):
+    from cranecli.artifacts import sha256_file
+
+    a = write_eval(tmp_path, "a", trials_frame(np.ones(20, bool), 1))
+    summary = json.loads((a / "eval" / "summary.json").read_text())
+    summary["files"] = {"trials.parquet": sha256_file(a / "eval" / "trials.parquet")}
+    (a / "eval" / "summary.json").write_text(json.dumps(summary))
+    load_run_eval(a)
+    df = pd.read_parquet(a / "eval" / "trials.parquet")
+    df.loc[0, "success"] = False
+    df.to_parquet(a / "eval" / "trials.parquet")
+    with pytest.raises(CraneError, match="sha256"):
+        load_run_eval(a)
+
+
+# --------------------------------------------------------------------------- the validation split
+
+
+def test_val_split_is_disjoint_from_test_and_train(tiny_set):
+    sets = {name: load_set(tiny_set / name) for name in ("train", "test", "val")}
+    ids = {name: {w.world_id for w in s.worlds} for name, s in sets.items()}
+    assert not ids["val"] & ids["test"] and not ids["val"] & ids["train"]
+    assert min(ids["val"]) > max(ids["test"])
+    centres = {name: {w.centres.tobytes() for w in s.worlds} for name, s in sets.items()}
+    assert not centres["val"] & centres["test"]
+    assert sets["val"].manifest["set"] == "val" and sets["val"].manifest["stream"] == 2
+
+
+def test_committed_worlds_regenerate_unchanged(tmp_path):
+    res = runner.invoke(app, ["gen-worlds", "--out", str(tmp_path / "w")])
+    assert res.exit_code == 0, res.output
+    committed = Path(__file__).resolve().parent.parent / "data" / "worlds"
+    for split in ("train", "test", "val"):
+        for name in ("worlds.parquet", "tasks.parquet", "manifest.json"):
+            assert (tmp_path / "w" / split / name).read_bytes() == (committed / split / name).read_bytes()
+
+
+def test_gen_worlds_splits_option(tmp_path):
+    res = runner.invoke(app, ["gen-worlds", "--out", str(tmp_path / "w"), "--seed", "3", "--train", "3",
+                              "--test", "2", "--val", "2", "--tasks", "4", "--splits", "test"])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == ["test"]
+    res = runner.invoke(app, ["gen-worlds", "--out", str(tmp_path / "x"), "--splits", "train,bogus"])
+    assert res.exit_code == 1 and "--splits" in res.output and not (tmp_path / "x").exists()
+
+
+def test_train_evaluates_on_val_by_default_and_refuses_test(tiny_set, tmp_path):
+    run = tmp_path / "run"
+    res = runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(tiny_set / "train"),
+                              "--run", str(run)])
+    assert res.exit_code == 0, res.output
+    conf = json.loads((run / "config.json").read_text())
+    assert Path(conf["eval_worlds"]["path"]) == tiny_set / "val"
+    res = runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(tiny_set / "train"),
+                              "--eval-worlds", str(tiny_set / "test"), "--run", str(tmp_path / "r2")])
+    assert res.exit_code == 1 and "only `crane eval` reads" in res.output
+    assert not (tmp_path / "r2").exists()
+    lone = tmp_path / "lone"
+    shutil.copytree(tiny_set / "train", lone / "train")
+    res = runner.invoke(app, ["train", "--profile", "smoke", "--worlds", str(lone / "train"),
+                              "--run", str(tmp_path / "r3")])
+    assert res.exit_code == 1 and "no validation set" in res.output
+
+
+def test_train_seeds_makes_one_run_per_seed(tiny_set, tmp_path):
+    run = tmp_path / "runs" / "hyb"
+    args = ["train", "--profile", "smoke", "--worlds", str(tiny_set / "train"), "--run", str(run),
+            "--seeds", "0,1", "--parallel", "2", "--epochs", "1"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    for s in (0, 1):
+        conf = json.loads((run.with_name(f"hyb-s{s}") / "config.json").read_text())
+        assert conf["seed"] == s and conf["config"]["epochs"] == 1
+        assert (run.with_name(f"hyb-s{s}") / "policy.safetensors").is_file()
+    res = runner.invoke(app, args[:-2] + ["--epochs", "2", "--resume"])  # both resume to 2 epochs
+    assert res.exit_code == 0, res.output
+    for s in (0, 1):
+        ev = pd.read_parquet(run.with_name(f"hyb-s{s}") / "evals.parquet")
+        assert ev["epoch"].tolist() == [0, 1]
+    res = runner.invoke(app, ["train", "--seeds", "0,0", "--run", str(run)])
+    assert res.exit_code == 1 and "distinct" in res.output
+
+
+# --------------------------------------------------------------------------- operation counts
+
+
+def path_of(deltas: list[list[float]]) -> np.ndarray:
+    return np.vstack([np.zeros(3), np.cumsum(np.asarray(deltas, float), axis=0)])
+
+
+@pytest.mark.parametrize("deltas, events", [
+    ([[0.05, 0, 0]] * 4, 2),  # one drive, one start and one stop
+    ([[0.05, 2, 0]] * 4, 4),  # two drives together: each starts and stops once
+    ([[0.05, 0, 0]] * 2 + [[0, 2, 0]] * 2 + [[0, 0, -2]] * 2, 6),  # one after another
+    ([[0.05, 0, 0], [-0.05, 0, 0]], 3),  # start, reversal, stop
+    ([[0.05, 0, 0], [0, 0, 0], [0.05, 0, 0]], 4),  # a pause stops and restarts the drive
+    ([[0, 0, 0]] * 3, 0),  # nothing moves
+    ([[1e-9, 0, 0]] * 3, 0),  # float residue is rest
+    ([[0.05, 2, 2], [-0.05, -2, -2]], 9),  # three drives reverse at once
+])
+def test_drive_events_on_hand_made_paths(deltas, events):
+    assert drive_events(path_of(deltas), MAX_STEP) == events
+
+
+def test_motion_signs():
+    s = motion_signs(path_of([[0.05, -1, 0], [0, 0, 2]]), MAX_STEP)
+    assert s.tolist() == [[1, -1, 0], [0, 0, 1]]
