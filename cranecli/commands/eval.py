@@ -36,10 +36,14 @@ def eval_(
              "runs/NAME/eval. Repeat it to evaluate several runs (e.g. the seeds of one "
              "configuration) one after another.")] = None,
     planner: Annotated[Optional[str], typer.Option(
-        help="Evaluate a built-in planner instead of a policy: `grid`, the full-knowledge "
-             "joint-space grid search (an extra reference row that bounds the path length).")] = None,
+        help="Evaluate another planner instead of a policy: `grid`, the full-knowledge joint-space "
+             "grid search (an extra reference row that bounds the path length), or your own as "
+             "`module:factory`, a callable returning an object with `name`, `action_mode`, "
+             "`reset(env, obs)` and `act(obs)` (examples/sb3_td3.py; the module is imported from "
+             "the current folder or sys.path).")] = None,
     run_name: Annotated[Optional[Path], typer.Option(
-        help="Run folder for a --planner's results (default runs/<planner>).")] = None,
+        help="Run folder for a --planner's results (default runs/<planner>, runs/<factory> for "
+             "module:factory).")] = None,
     worlds: Annotated[Path, typer.Option(
         help="Held-out test sites written by `crane gen-worlds` (paper: 6 worlds x 10 lifts).")
     ] = Path("data/worlds/test"),
@@ -91,7 +95,8 @@ def eval_(
     else:
         if shield is not None:
             raise CraneError("--shield is for a learned --policy; the grid planner knows the site")
-        targets = [(run_name or Path("runs") / planner, reference_planner_factory(planner))]
+        default = Path("runs") / planner.rpartition(":")[2].replace(".", "-")
+        targets = [(run_name or default, reference_planner_factory(planner))]
     kind = "eval" if suite is None else "suite"
     kind += "" if shield is None else "-shield"
     sets = [(worlds, Path())] if suite is None else [(w, w.relative_to(suite)) for w in find_world_sets(suite)]

@@ -110,14 +110,63 @@ class PolicyFactory:
 
 
 REFERENCE_PLANNERS = ("grid",)
+ACTION_MODES = ("hybrid", "continuous", "discrete")
+
+
+@dataclass(frozen=True)
+class ImportedFactory:
+    """A user's planner factory named `module:attribute`; picklable by name, so every worker
+    imports it itself (the module must be importable there: on sys.path or in the current folder)."""
+
+    spec: str
+
+    def __call__(self) -> Planner:
+        return check_planner(resolve_factory(self.spec)(), self.spec)
+
+
+def resolve_factory(spec: str) -> Callable[[], Planner]:
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise CraneError(f"--planner {spec!r}: give a built-in planner ({', '.join(REFERENCE_PLANNERS)}) "
+                         "or your own as module:factory (a callable that returns a planner)")
+    if os.getcwd() not in sys.path:  # like `python -m`: a module in the current folder imports
+        sys.path.insert(0, os.getcwd())
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as e:  # the user's module may raise anything on import
+        raise CraneError(f"cannot import {module_name!r} for --planner {spec} ({type(e).__name__}: {e})") from None
+    factory = module
+    for part in attr.split("."):
+        factory = getattr(factory, part, None)
+    if not callable(factory):
+        raise CraneError(f"{module_name} has no callable {attr!r} for --planner {spec}")
+    return factory
+
+
+def check_planner(planner: Any, spec: str) -> Planner:
+    """One sentence for a planner that does not meet the Planner protocol (evaluation/planner.py)."""
+    missing = [a for a in ("name", "action_mode", "reset", "act") if not hasattr(planner, a)]
+    if missing:
+        raise CraneError(f"the planner from {spec} lacks {', '.join(missing)}: a planner has `name`, "
+                         "`action_mode`, `reset(env, obs)` and `act(obs)` (cranecli/evaluation/planner.py)")
+    if planner.action_mode not in ACTION_MODES:
+        raise CraneError(f"the planner from {spec} has action_mode {planner.action_mode!r}: use one of "
+                         f"{', '.join(ACTION_MODES)}")
+    if not callable(planner.reset) or not callable(planner.act):
+        raise CraneError(f"the planner from {spec}: `reset` and `act` must be methods")
+    return planner
 
 
 def reference_planner_factory(name: str) -> PlannerFactory:
-    """The factory of a built-in planner (`crane eval --planner NAME`)."""
+    """The factory of a built-in planner, or of a user's planner named module:factory."""
     if name == "grid":
         from .grid_planner import GridPlanner
         return GridPlanner
-    raise CraneError(f"unknown planner {name!r}: the built-in planners are {', '.join(REFERENCE_PLANNERS)}")
+    if ":" in name:
+        resolve_factory(name)  # fail now, in one sentence, not in a worker
+        return ImportedFactory(name)
+    raise CraneError(f"unknown planner {name!r}: the built-in planners are {', '.join(REFERENCE_PLANNERS)}, "
+                     "or give your own as module:factory")
 
 
 def config_digest(config: Any) -> str:

@@ -270,23 +270,31 @@ def command(action_mode: str, action, cfg: EnvConfig):
     return unit * np.asarray(crane.discrete_step), unit != 0, unit, int(action)
 
 
-_INFO_DEFAULTS = {"collision": False, "shaping_cost": 0.0, "steps": 0}
+MISSING_INFO = (
+    "compute_reward needs each step's info as the env returned it ({keys} missing): a HER replay "
+    "buffer must store the infos (Stable-Baselines3: replay_buffer_kwargs=dict(copy_info_dict=True))")
 
 
 def _info_fields(info, keys, achieved):
     """Pull fields out of one info dict, a dict of arrays, or a sequence of dicts (SB3's HER).
 
-    A missing field (a reset's info, or a library that stores other dicts) counts as a step that
-    changed nothing: no collision, no cost, no progress (previous position = achieved position).
+    The reward of a relabelled goal depends on the step's previous position, collision flag and
+    goal-independent cost: an info without them (a library that stores no infos, or a reset's info)
+    raises instead of silently scoring the step as one that changed nothing.
     """
-    def one(d: dict, k: str, i: int | None):
-        if k in d:
-            return d[k]
-        if k == "prev_achieved_goal":
-            return achieved if i is None else achieved[i]
-        return _INFO_DEFAULTS[k]
-
+    achieved = np.asarray(achieved)
     if isinstance(info, dict):
-        return tuple(np.asarray(one(info, k, None)) for k in keys)
+        missing = [k for k in keys if k not in info]
+        if missing:
+            raise ValueError(MISSING_INFO.format(keys=", ".join(missing)))
+        return tuple(np.asarray(info[k]) for k in keys)
     info = list(info)
-    return tuple(np.asarray([one(d, k, i) for i, d in enumerate(info)]) for k in keys)
+    batch = 1 if achieved.ndim == 1 else achieved.shape[0]
+    if len(info) != batch:
+        raise ValueError(f"compute_reward got {len(info)} infos for {batch} goal(s): pass one info per "
+                         "achieved/desired goal pair")
+    missing = sorted({k for d in info for k in keys if k not in d})
+    if missing:
+        raise ValueError(MISSING_INFO.format(keys=", ".join(missing)))
+    fields = tuple(np.asarray([d[k] for d in info]) for k in keys)
+    return tuple(f[0] for f in fields) if achieved.ndim == 1 else fields
