@@ -138,3 +138,26 @@ def test_sb3_her_buffer_without_infos_raises_the_fix(episode):
     fill(buffer, env, actions)
     with pytest.raises(ValueError, match="copy_info_dict=True"):
         buffer.sample(48)
+
+
+def test_normalised_goals_keep_the_env_reward(tiny_set):
+    from cranecli.world.wrappers import NormalisedGoals
+
+    env = NormalisedGoals(TowerCraneEnv(world_set=tiny_set / "train", action_mode="continuous"))
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    rng = np.random.default_rng(1)
+    ags, infos, rewards = [], [], []
+    for _ in range(20):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        assert 0.0 <= obs["achieved_goal"].min() and obs["achieved_goal"].max() <= 1.0
+        ags.append(obs["achieved_goal"])
+        infos.append(info)
+        rewards.append(r)
+        if term or trunc:
+            break
+    goal = np.repeat(obs["desired_goal"][None], len(ags), axis=0)
+    np.testing.assert_allclose(env.compute_reward(np.array(ags), goal, infos), rewards, atol=1e-4)
+    raw = env.unwrapped.compute_reward(env.unscale(np.array(ags)), env.unscale(np.array(ags)), infos)
+    np.testing.assert_allclose(env.compute_reward(np.array(ags), np.array(ags), infos), raw)
+    env.close()

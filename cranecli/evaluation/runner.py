@@ -121,7 +121,12 @@ class ImportedFactory:
     spec: str
 
     def __call__(self) -> Planner:
-        return check_planner(resolve_factory(self.spec)(), self.spec)
+        factory = resolve_factory(self.spec)
+        try:
+            planner = factory()
+        except Exception as e:  # the user's code may raise anything
+            raise CraneError(f"the planner factory {self.spec} failed ({type(e).__name__}: {e})") from None
+        return check_planner(planner, self.spec)
 
 
 def resolve_factory(spec: str) -> Callable[[], Planner]:
@@ -637,7 +642,9 @@ def _identity(plan: "EvalPlan") -> dict[str, Any]:
     req = plan.request
     inputs = {name: sha256_file(req.run_dir / name)
               for name in POLICY_INPUTS if (req.run_dir / name).is_file()}
-    return {"policy": plan.planner.name, "inputs": inputs, "worlds": plan.world_digest,
+    return {"policy": plan.planner.name, "inputs": inputs,
+            "config_digest": config_digest(getattr(plan.planner, "config", {}) or {}),
+            "worlds": plan.world_digest,
             "trials": len(plan.trials), "seed": req.seed, "repeats": req.repeats,
             "lidar_noise": req.lidar_noise,
             "shield_margin": getattr(getattr(plan.planner, "shield", None), "margin", None)}
@@ -646,6 +653,7 @@ def _identity(plan: "EvalPlan") -> dict[str, Any]:
 def _identity_of_summary(summary: dict[str, Any]) -> dict[str, Any]:
     proto, pol = summary.get("protocol") or {}, summary.get("policy") or {}
     return {"policy": pol.get("name"), "inputs": pol.get("inputs") or {},
+            "config_digest": pol.get("config_digest"),
             "worlds": (proto.get("worlds") or {}).get("digest"), "trials": proto.get("trials"),
             "seed": proto.get("seed"), "repeats": proto.get("repeats"),
             "lidar_noise": proto.get("lidar_noise"), "shield_margin": pol.get("shield_margin")}

@@ -1,0 +1,122 @@
+"""Stable-Baselines3 TD3 + HER on crane, trained and then scored by `crane eval` (examples/README.md).
+
+Train (one seed; the budget is counted in episodes, as `crane train`'s 24 x 25 = 600):
+
+    python examples/sb3_td3.py --seed 0 --episodes 600 --out runs/sb3-td3-s0
+
+Evaluate with the paper's protocol and compare like any run:
+
+    CRANE_SB3_RUN=runs/sb3-td3-s0 crane eval --planner examples.sb3_td3:planner \
+        --run-name runs/sb3-td3-s0 --trials 600
+    crane compare runs/reference/td3 runs/sb3-td3-s0 --no-pool
+
+What it takes for SB3 to get the right rewards and to learn: `copy_info_dict=True` (the relabelled
+rewards need each step's info; without it compute_reward raises) and `NormalisedGoals` (goals in
+[0, 1] beside the lidar's [0, 1], where raw radians and metres saturated the actor).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cranecli.world.env import TowerCraneEnv
+from cranecli.world.wrappers import NormalisedGoals
+
+MODEL_ENV = "CRANE_SB3_RUN"  # the folder this script wrote, for the planner factory
+POLICY_FILE = "sb3_policy.zip"
+
+
+def make_env(worlds: str) -> NormalisedGoals:
+    return NormalisedGoals(TowerCraneEnv(world_set=worlds, action_mode="continuous"))
+
+
+def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
+    from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    class StopAfterEpisodes(BaseCallback):
+        def __init__(self, n: int):
+            super().__init__()
+            self.n, self.done = n, 0
+
+        def _on_step(self) -> bool:
+            self.done += int(np.sum(self.locals["dones"]))
+            return self.done < self.n
+
+    env = make_env(worlds)
+    model = TD3("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
+                                          copy_info_dict=True),
+                action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)),
+                learning_starts=1_000, batch_size=256, buffer_size=200_000, gamma=0.98,
+                policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
+    t0 = time.perf_counter()
+    stop = StopAfterEpisodes(episodes)
+    model.learn(total_timesteps=episodes * 150, callback=stop)
+    wall = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    model.save(out / "model.zip")  # the whole model, to train on
+    model.policy.save(out / POLICY_FILE)  # the policy alone, to act: loads without the HER buffer's env
+    meta = {"seed": seed, "episodes": stop.done, "timesteps": int(model.num_timesteps),
+            "wall_s": round(wall, 1), "worlds": worlds}
+    (out / "sb3.json").write_text(json.dumps(meta, indent=2) + "\n")
+    env.close()
+    return meta
+
+
+class SB3Planner:
+    """A Planner (cranecli/evaluation/planner.py) around a saved SB3 model."""
+
+    action_mode = "continuous"
+    name = "sb3-td3"
+
+    def __init__(self, run: str):
+        from stable_baselines3.td3.policies import MultiInputPolicy
+
+        from cranecli.artifacts import sha256_file
+
+        path = Path(run) / POLICY_FILE
+        self.model = MultiInputPolicy.load(str(path), device="cpu")
+        self.model.set_training_mode(False)
+        # What crane eval records of the planner: a retrained policy is another evaluation.
+        self.config = {"sb3_policy": str(path), "sha256": sha256_file(path)}
+        self.wrapper: NormalisedGoals | None = None
+
+    def reset(self, env, obs) -> None:
+        self.wrapper = NormalisedGoals(env)  # the policy saw goals through the same wrapper
+
+    def act(self, obs):
+        action, _ = self.model.predict(self.wrapper._obs(obs), deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+
+def planner() -> SB3Planner:
+    """`crane eval --planner examples.sb3_td3:planner` with CRANE_SB3_RUN=the folder train wrote."""
+    run = os.environ.get(MODEL_ENV)
+    if not run or not (Path(run) / POLICY_FILE).is_file():
+        raise RuntimeError(f"set {MODEL_ENV} to a folder that examples/sb3_td3.py wrote (with {POLICY_FILE})")
+    return SB3Planner(run)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=600)
+    ap.add_argument("--worlds", default="data/worlds/train")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    print(json.dumps(train(args.seed, args.episodes, args.out, args.worlds)))
+
+
+if __name__ == "__main__":
+    main()
