@@ -12,6 +12,7 @@ import typer
 from rich import box
 from rich.table import Table
 
+from ..artifacts import recover_dir
 from ..errors import CraneError
 from ._common import console, user_errors
 
@@ -45,6 +46,9 @@ def compare(
         raise CraneError("give the evaluated runs to compare: `crane compare runs/A runs/B`")
     if eval_name not in EVAL_NAMES:
         raise CraneError(f"--eval must be one of {', '.join(EVAL_NAMES)} (got {eval_name!r})")
+    for r in runs:  # an evaluation whose write was killed mid-swap is finished first
+        for folder in (r, r / eval_name):
+            recover_dir(folder)
     loaded = [load_run_eval(r, eval_name) for r in runs]
     out = out or Path("reports") / "-vs-".join(r.label.replace("/", "-") for r in loaded)
     report = write_report(loaded, out, worlds, pool)

@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
-from ..artifacts import atomic_dir, sha256_file
+from ..artifacts import atomic_dir, recover_dir, sha256_file
 from ..errors import CraneError
 from . import kinematics
 from .model import Task, World
@@ -175,6 +175,7 @@ def _corrupt(path: Path, why: str) -> CraneError:
 def read_manifest(path: str | Path) -> dict[str, Any]:
     """The manifest of the set at path, checked for presence, JSON and schema version."""
     path = Path(path)
+    recover_dir(path)  # a set whose write was killed mid-swap is finished first
     mpath = path / MANIFEST_FILE
     if not path.is_dir() or not mpath.is_file():
         raise CraneError(f"no worlds at {path}: run `crane gen-worlds` first")
@@ -189,7 +190,107 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         raise CraneError(
             f"world set at {path} has schema version {version}, but crane {__version__} reads "
             f"version {SCHEMA_VERSION}: regenerate it with `crane gen-worlds --out {path.parent} --force`")
+    for key, (kind, word) in MANIFEST_FIELDS.items():
+        if key in manifest and not isinstance(manifest[key], kind):
+            raise _corrupt(path, f"{MANIFEST_FILE}'s {key} is not a JSON {word}")
+    files = manifest.get("files") or {}
+    if not all(isinstance(v, str) for v in files.values()):
+        raise _corrupt(path, f"{MANIFEST_FILE}'s files are not sha256 strings")
+    counts = manifest.get("counts") or {}
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in counts.values()):
+        raise _corrupt(path, f"{MANIFEST_FILE}'s counts are not non-negative integers")
     return manifest
+
+
+MANIFEST_FIELDS: dict[str, tuple[type, str]] = {
+    "files": (dict, "object"), "counts": (dict, "object"), "generator": (dict, "object"),
+    "crane": (dict, "object"), "set": (str, "string")}
+MAX_OBSTACLES, MAX_TASKS_PER_WORLD, MAX_WORLDS = 1_000, 10_000, 100_000
+TOLERANCE = 1e-6  # metres or radians: what a float round trip may move a value past a bound
+
+
+def _bad_row(path: Path, name: str, mask: np.ndarray, cols: dict[str, np.ndarray], column: str,
+             why: str) -> CraneError:
+    i = int(np.flatnonzero(mask)[0])
+    key = ", ".join(f"{k} {int(cols[k][i])}" for k in ("world_id", "obstacle_id", "task_id") if k in cols)
+    return _corrupt(path, f"{name} row {i} ({key}): {column} is {cols[column][i]!r}, {why}")
+
+
+def _check_worlds(path: Path, d: dict[str, np.ndarray], manifest: dict[str, Any]) -> None:
+    """Values a site can have: finite numbers, positive sizes, obstacles on the site, sane counts."""
+    gen = manifest.get("generator") or {}
+    crane = manifest.get("crane") or {}
+    site = float(gen.get("site_radius", 45.0)) if isinstance(gen.get("site_radius"), (int, float)) else 45.0
+    jib = float(crane.get("jib_height", 50.0)) if isinstance(crane.get("jib_height"), (int, float)) else 50.0
+    numeric = ("cx", "cy", "cz", "hx", "hy", "hz", "dir_x", "dir_y", "length", "speed", "phase")
+    for col in numeric:
+        bad = ~np.isfinite(d[col])
+        if bad.any():
+            raise _bad_row(path, WORLDS_FILE, bad, d, col, "not a finite number")
+    rules = [("hx", d["hx"] <= 0, "a half size must be positive"),
+             ("hy", d["hy"] <= 0, "a half size must be positive"),
+             ("hz", d["hz"] <= 0, "a half size must be positive"),
+             ("length", d["length"] < 0, "a path length must be >= 0"),
+             ("speed", d["speed"] < 0, "a speed must be >= 0"),
+             ("phase", (d["phase"] < 0) | (d["phase"] > 1), "a phase must lie in [0, 1]"),
+             ("dir_x", np.hypot(d["dir_x"], d["dir_y"]) > 1 + TOLERANCE, "the direction must be a unit vector"),
+             ("cx", np.hypot(d["cx"], d["cy"]) > site + TOLERANCE,
+              f"the obstacle lies outside the site (radius {site:g} m)"),
+             ("cz", d["cz"] - d["hz"] < -TOLERANCE, "the obstacle must stand on the ground (cz >= hz)"),
+             ("cz", d["cz"] + d["hz"] > jib + TOLERANCE, f"the obstacle reaches above the jib ({jib:g} m)"),
+             ("world_id", d["world_id"] < 0, "world ids must be >= 0"),
+             ("obstacle_id", d["obstacle_id"] < 0, "obstacle ids must be >= 0")]
+    for col, bad, why in rules:
+        if bad.any():
+            raise _bad_row(path, WORLDS_FILE, bad, d, col, why)
+    keys = d["world_id"].astype(np.int64) * (1 << 32) + d["obstacle_id"]
+    _, first, counts = np.unique(keys, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup = np.zeros(len(keys), bool)
+        dup[first[counts > 1][0]] = True
+        raise _bad_row(path, WORLDS_FILE, dup, d, "obstacle_id", "it appears twice in its world")
+    ids, per_world = np.unique(d["world_id"], return_counts=True)
+    if len(ids) > MAX_WORLDS or (per_world > MAX_OBSTACLES).any():
+        raise _corrupt(path, f"{WORLDS_FILE} holds {len(ids)} worlds with up to {per_world.max()} obstacles, "
+                             f"more than the {MAX_WORLDS} worlds of {MAX_OBSTACLES} obstacles a set may hold")
+
+
+def _check_tasks(path: Path, d: dict[str, np.ndarray], manifest: dict[str, Any]) -> None:
+    """Values a lift can have: finite joints inside the crane's limits, one id per lift."""
+    from .config import CraneConfig
+
+    limits = CraneConfig()
+    crane = manifest.get("crane") or {}
+    bounds = {}
+    for q, key, default in (("theta", "slew_range", limits.slew_range), ("r", "trolley_range", limits.trolley_range),
+                            ("h", "hoist_range", limits.hoist_range)):
+        rec = crane.get(key)
+        ok = isinstance(rec, list) and len(rec) == 2 and all(isinstance(v, (int, float)) for v in rec)
+        bounds[q] = tuple(rec) if ok else default
+    for end in ("start", "goal"):
+        for q in ("theta", "r", "h", "x", "y", "z"):
+            col = f"{end}_{q}"
+            bad = ~np.isfinite(d[col])
+            if bad.any():
+                raise _bad_row(path, TASKS_FILE, bad, d, col, "not a finite number")
+        for q, (lo, hi) in bounds.items():
+            col = f"{end}_{q}"
+            bad = (d[col] < lo - TOLERANCE) | (d[col] > hi + TOLERANCE)
+            if bad.any():
+                raise _bad_row(path, TASKS_FILE, bad, d, col, f"outside the crane's reach [{lo:g}, {hi:g}]")
+    keys = d["world_id"].astype(np.int64) * (1 << 32) + d["task_id"]
+    _, first, counts = np.unique(keys, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup = np.zeros(len(keys), bool)
+        dup[first[counts > 1][0]] = True
+        raise _bad_row(path, TASKS_FILE, dup, d, "task_id", "it appears twice in its world")
+    bad = d["task_id"] < 0
+    if bad.any():
+        raise _bad_row(path, TASKS_FILE, bad, d, "task_id", "task ids must be >= 0")
+    _, per_world = np.unique(d["world_id"], return_counts=True)
+    if len(per_world) and per_world.max() > MAX_TASKS_PER_WORLD:
+        raise _corrupt(path, f"{TASKS_FILE} holds {per_world.max()} lifts in one world, more than "
+                             f"the {MAX_TASKS_PER_WORLD} a set may hold")
 
 
 def _read_table(path: Path, name: str, manifest: dict[str, Any], schema: pa.Schema) -> pa.Table:
@@ -213,12 +314,13 @@ def _read_table(path: Path, name: str, manifest: dict[str, Any], schema: pa.Sche
         raise _corrupt(path, f"{name} has columns of the wrong type: {e}") from None
 
 
-def _worlds_from_table(path: Path, table: pa.Table) -> list[World]:
+def _worlds_from_table(path: Path, table: pa.Table, manifest: dict[str, Any] | None = None) -> list[World]:
     """Rebuild World objects; rows are grouped by world_id and ordered by obstacle_id."""
     d = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     kinds = d["kind"]
     if not np.isin(kinds, ["static", "dynamic"]).all():
         raise _corrupt(path, f"{WORLDS_FILE} has obstacle kinds other than static and dynamic")
+    _check_worlds(path, d, manifest or {})
     order = np.lexsort((d["obstacle_id"], d["world_id"]))
     d = {k: v[order] for k, v in d.items()}
     worlds = []
@@ -237,8 +339,11 @@ def _worlds_from_table(path: Path, table: pa.Table) -> list[World]:
     return worlds
 
 
-def _tasks_from_table(table: pa.Table) -> list[Task]:
-    d = {name: table.column(name).to_numpy() for name in table.column_names}
+def _tasks_from_table(table: pa.Table, path: Path | None = None,
+                      manifest: dict[str, Any] | None = None) -> list[Task]:
+    d = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+    if path is not None:
+        _check_tasks(path, d, manifest or {})
     order = np.lexsort((d["task_id"], d["world_id"]))
     start = np.column_stack([d["start_theta"], d["start_r"], d["start_h"]])[order]
     goal = np.column_stack([d["goal_theta"], d["goal_r"], d["goal_h"]])[order]
@@ -250,8 +355,8 @@ def load_set(path: str | Path) -> WorldSet:
     """Read and validate a world set; every problem becomes one CraneError sentence."""
     path = Path(path)
     manifest = read_manifest(path)
-    worlds = _worlds_from_table(path, _read_table(path, WORLDS_FILE, manifest, WORLDS_SCHEMA))
-    tasks = _tasks_from_table(_read_table(path, TASKS_FILE, manifest, TASKS_SCHEMA))
+    worlds = _worlds_from_table(path, _read_table(path, WORLDS_FILE, manifest, WORLDS_SCHEMA), manifest)
+    tasks = _tasks_from_table(_read_table(path, TASKS_FILE, manifest, TASKS_SCHEMA), path, manifest)
     counts = manifest.get("counts") or {}
     if counts.get("worlds") != len(worlds) or counts.get("tasks") != len(tasks):
         raise _corrupt(path, f"its files hold {len(worlds)} worlds and {len(tasks)} tasks, "
