@@ -8,6 +8,8 @@ machine within the hour; `smoke` runs in seconds for CI.
 from __future__ import annotations
 
 import json
+import math
+import os
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
@@ -214,38 +216,190 @@ def _coerce(current: Any, raw: str, full: str) -> Any:
         raise ValueError(f"setting {full}={raw!r}: expected {kind.__name__}") from None
 
 
+@dataclass(frozen=True)
+class Range:
+    """Bounds every number of one setting must keep (each element of a tuple setting)."""
+
+    lo: float = 0.0
+    hi: float = math.inf
+    lo_open: bool = False
+
+    def holds(self, v: float) -> bool:
+        return (v > self.lo if self.lo_open else v >= self.lo) and v <= self.hi
+
+    def text(self) -> str:
+        def num(x: float) -> str:
+            return "inf" if x == math.inf else str(int(x)) if float(x).is_integer() else f"{x:g}"
+        return f"{'(' if self.lo_open else '['}{num(self.lo)}, {num(self.hi)}]"
+
+
+POSITIVE, NON_NEGATIVE, UNIT = Range(lo_open=True), Range(), Range(0.0, 1.0)
+ANY = Range(-math.inf)
+SIZE = Range(1, 4096)  # layer widths, channels, kernel and stride sizes
+MAX_EPISODES = 10_000_000  # epochs x episodes_per_epoch: beyond it a run cannot finish on any machine
+# Every setting's bounds (dotted names as for --set); strings are enums. validate() refuses a
+# setting missing here, so a new field cannot skip the check.
+RULES: dict[str, Range | tuple[str, ...]] = {
+    "algo": ALGOS, "profile": PROFILES, "device": ("cpu", "cuda"), "policy_weights": POLICY_WEIGHTS,
+    "seed": Range(0, 2**32 - 1), "epochs": Range(1, MAX_EPISODES),
+    "episodes_per_epoch": Range(1, MAX_EPISODES), "max_steps": Range(1, 100_000),
+    "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
+    "warmup_episodes": Range(0, MAX_EPISODES), "buffer_steps": Range(1, 10**9), "lr": Range(0, 10),
+    "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
+    "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
+    "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
+    "epsilon_decay_episodes": Range(0, MAX_EPISODES), "epsilon_random_speed": ANY,
+    "actor_preact_penalty": NON_NEGATIVE, "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
+    "torch_threads": Range(1, 1024),
+    "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
+    "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
+    "net.lidar_sectors": Range(0, 4096), "net.goal_scales": Range(0, 1e6, lo_open=True),
+    "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
+    "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,
+    "her.redraw_reached": ANY,
+    "env.crane.slew_range": Range(-2 * math.pi, 2 * math.pi), "env.crane.trolley_range": Range(0, 1000),
+    "env.crane.hoist_range": Range(0, 1000), "env.crane.max_step": Range(0, 100, lo_open=True),
+    "env.crane.discrete_step": Range(0, 100, lo_open=True),
+    "env.crane.load_half_extents": Range(0, 100, lo_open=True), "env.crane.jib_height": Range(0, 1000, lo_open=True),
+    "env.lidar.columns": Range(1, 4096), "env.lidar.rows": Range(1, 1024),
+    "env.lidar.vertical_fov": Range(0, math.pi, lo_open=True), "env.lidar.pitch": Range(-math.pi / 2, math.pi / 2),
+    "env.lidar.min_range": NON_NEGATIVE, "env.lidar.max_range": Range(0, 1000, lo_open=True),
+    "env.lidar.mount_height": Range(0, 100), "env.lidar.noise_std": Range(0, 100),
+    "env.lidar.ray_threads": Range(1, 256), "env.lidar.cull": ANY, "env.lidar.frame": ("world", "jib"),
+    **{f"env.reward.{name}": NON_NEGATIVE for name in (
+        "goal_bonus", "collision_penalty", "progress_weight", "energy_weight", "time_cost",
+        "switch_penalty", "reverse_penalty", "stall_penalty", "proximity_penalty", "proximity_distance")},
+    "env.reward.goal_tolerance": Range(0, 1000, lo_open=True),
+    "env.max_steps": Range(1, 100_000), "env.safety_distance": Range(0, 100), "env.speed_floor": UNIT,
+    "env.moving_threshold": UNIT, "env.clearance_horizon": Range(0, 1000, lo_open=True),
+    "env.randomize_phase": ANY,
+}
+
+
+def _leaves(obj: Any, default: Any, prefix: str = ""):
+    for f in fields(obj):
+        value, ref = getattr(obj, f.name), getattr(default, f.name)
+        if is_dataclass(ref):
+            if not is_dataclass(value):
+                raise ValueError(f"setting {prefix + f.name} must be a group of settings")
+            yield from _leaves(value, ref, prefix + f.name + ".")
+        else:
+            yield prefix + f.name, value, ref
+
+
+VARIABLE_LENGTH = ("net.goal_scales",)  # tuple settings whose length is free (one or more)
+
+
+def _numbers(value: Any, ref: Any, free_length: bool = False) -> list[float] | None:
+    """The numbers of a setting shaped like its default `ref` (bool, int, float or nested tuple)."""
+    if isinstance(ref, bool):
+        return [] if isinstance(value, bool) else None
+    if isinstance(ref, int):
+        return [value] if isinstance(value, int) and not isinstance(value, bool) else None
+    if isinstance(ref, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        return [float(value)] if ok else None
+    if isinstance(ref, tuple):
+        if not isinstance(value, tuple) or not value or (len(value) != len(ref) and not free_length):
+            return None
+        out: list[float] = []
+        for v in value:
+            got = _numbers(v, ref[0])
+            if got is None:
+                return None
+            out += got
+        return out
+    return None
+
+
+def _check_leaf(name: str, value: Any, ref: Any) -> None:
+    rule = RULES.get(name)
+    if rule is None:
+        raise ValueError(f"setting {name} has no validation rule (a crane bug: add it to RULES)")
+    if isinstance(rule, tuple):
+        if value not in rule:
+            raise ValueError(f"{name} must be one of {', '.join(rule)} (got {value!r})")
+        return
+    nums = _numbers(value, ref, name in VARIABLE_LENGTH)
+    if nums is None:
+        shape = (f"a list of {'one or more' if name in VARIABLE_LENGTH else len(ref)} finite numbers"
+                 if isinstance(ref, tuple) else f"a finite {type(ref).__name__}")
+        raise ValueError(f"{name} must be {shape} (got {value!r})")
+    if any(not rule.holds(v) for v in nums):
+        each = "each number of " if isinstance(ref, tuple) else ""
+        raise ValueError(f"{each}{name} must lie in {rule.text()} (got {_show(value)})")
+
+
+def _show(value: Any) -> str:
+    return json.dumps(value) if isinstance(value, (int, float, tuple, list)) else repr(value)
+
+
+def _conv_fits(cfg: TrainConfig) -> bool:
+    """The lidar trunk's convolutions (no padding) leave at least one cell of the scan."""
+    h, w = cfg.env.lidar.columns, cfg.env.lidar.rows
+    for (kh, kw), (sh, sw) in zip(cfg.net.kernels, cfg.net.strides):
+        h, w = (h - kh) // sh + 1, (w - kw) // sw + 1
+        if h < 1 or w < 1:
+            return False
+    return True
+
+
+def replay_bytes(cfg: TrainConfig) -> int:
+    """About what the replay buffer allocates: a lidar byte per ray and float32 vectors per step."""
+    n_lidar = cfg.env.lidar.rows * cfg.env.lidar.columns
+    return int(cfg.buffer_steps * (n_lidar + 4 * (6 + 3 + 4) + 2))
+
+
+def machine_memory() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 40
+
+
 def validate(cfg: TrainConfig) -> TrainConfig:
-    """Refuse a config that cannot train, before anything is written (ValueError naming the setting)."""
+    """Refuse a config that cannot train, before anything is written (ValueError naming the setting).
+
+    One pass over every setting by its type and RULES bounds, then the checks between settings."""
+    for name, value, ref in _leaves(cfg, TrainConfig()):
+        _check_leaf(name, value, ref)
+    crane, lidar = cfg.env.crane, cfg.env.lidar
     checks = [
-        (cfg.epochs >= 1, "epochs must be >= 1"),
-        (cfg.episodes_per_epoch >= 1, "episodes_per_epoch must be >= 1"),
-        (cfg.max_steps >= 1, "max_steps must be >= 1"),
-        (cfg.batch_size >= 1, "batch_size must be >= 1"),
-        (cfg.updates_per_episode >= 0, "updates_per_episode must be >= 0"),
-        (cfg.warmup_episodes >= 0, "warmup_episodes must be >= 0"),
+        (cfg.epochs * cfg.episodes_per_epoch <= MAX_EPISODES,
+         f"epochs x episodes_per_epoch is {cfg.epochs * cfg.episodes_per_epoch} episodes, more than the "
+         f"{MAX_EPISODES} a run can finish"),
         (cfg.buffer_steps >= cfg.max_steps, "buffer_steps must hold at least one episode (>= max_steps)"),
-        (cfg.lr >= 0, "lr must be >= 0"),
-        (0 < cfg.gamma <= 1, "gamma must lie in (0, 1]"),
-        (cfg.n_step >= 1, "n_step must be >= 1"),
-        (0 <= cfg.polyak < 1, "polyak must lie in [0, 1)"),
-        (cfg.actor_preact_penalty >= 0, "actor_preact_penalty must be >= 0"),
-        (cfg.policy_delay >= 1, "policy_delay must be >= 1"),
-        (cfg.eval_tasks >= 0, "eval_tasks must be >= 0"),
-        (cfg.torch_threads >= 1, "torch_threads must be >= 1"),
-        (cfg.net.history >= 1, "net.history must be >= 1"),
-        (len(cfg.net.goal_scales) >= 1 and all(s > 0 for s in cfg.net.goal_scales),
-         "net.goal_scales must be one or more positive numbers"),
-        (0 <= cfg.her.ratio <= 1, "her.ratio must lie in [0, 1]"),
-        (cfg.her.near_window >= 1, "her.near_window must be >= 1"),
-        (0 <= cfg.her.near_prob_early <= 1 and 0 <= cfg.her.near_prob_late <= 1,
-         "her.near_prob_early and her.near_prob_late must lie in [0, 1]"),
-        (cfg.net.lidar_sectors >= 0 and (cfg.net.lidar_sectors == 0
-                                         or cfg.env.lidar.columns % cfg.net.lidar_sectors == 0),
-         f"net.lidar_sectors must divide the lidar's {cfg.env.lidar.columns} columns"),
-        (cfg.device in ("cpu", "cuda"), "device must be cpu or cuda"),
-        (cfg.policy_weights in POLICY_WEIGHTS, f"policy_weights must be one of {', '.join(POLICY_WEIGHTS)}"),
+        (replay_bytes(cfg) <= machine_memory() // 2,
+         f"buffer_steps={cfg.buffer_steps} needs about {replay_bytes(cfg) / 2**30:.0f} GiB for the replay "
+         f"buffer, more than half of this machine's {machine_memory() / 2**30:.0f} GiB"),
+        (cfg.n_step <= cfg.max_steps, "n_step must not exceed max_steps"),
+        (all(lo < hi for lo, hi in (crane.slew_range, crane.trolley_range, crane.hoist_range)),
+         "env.crane.slew_range, trolley_range and hoist_range must each be [low, high] with low < high"),
+        (crane.jib_height > crane.hoist_range[1] + 2 * crane.load_half_extents[2],
+         "env.crane.jib_height must lie above the highest hoisted load"),
+        (lidar.max_range > lidar.min_range, "env.lidar.max_range must exceed env.lidar.min_range"),
+        (lidar.rows * lidar.columns <= 262_144, "env.lidar.rows x env.lidar.columns must be at most 262144 rays"),
+        (cfg.net.lidar_sectors == 0 or lidar.columns % cfg.net.lidar_sectors == 0,
+         f"net.lidar_sectors must divide the lidar's {lidar.columns} columns"),
+        (_conv_fits(cfg), f"net.kernels and net.strides do not fit the {lidar.rows} x {lidar.columns} "
+                          "lidar scan: make them smaller or the scan larger"),
+        (cfg.max_steps == cfg.env.max_steps, "max_steps and env.max_steps must be equal"),
     ]
     for ok, message in checks:
         if not ok:
             raise ValueError(message)
     return cfg
+
+
+def load_config(data: Any, where: str) -> TrainConfig:
+    """A saved config (config.json, policy.json, state.json) rebuilt and validated, or ValueError."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} holds no config object")
+    try:
+        cfg = TrainConfig.from_dict(data)
+    except (TypeError, ValueError, AttributeError, KeyError) as e:
+        raise ValueError(f"{where} holds a config this crane cannot read ({e})") from None
+    try:
+        return validate(cfg)
+    except ValueError as e:
+        raise ValueError(f"{where} holds an invalid config ({e})") from None
