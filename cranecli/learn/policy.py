@@ -18,7 +18,7 @@ from .. import __version__
 from ..artifacts import atomic_path, write_json
 from ..world.safety import LidarShield
 from .agents import make_agent
-from .config import TrainConfig
+from .config import ALGOS, POLICY_WEIGHTS, TrainConfig, load_config
 from .history import History
 
 FORMAT_VERSION = 1
@@ -46,8 +46,11 @@ def save_policy(agent, directory: str | Path, extra: dict[str, Any] | None = Non
     directory.mkdir(parents=True, exist_ok=True)
     tensors = {f"{name}.{k}": v.detach().cpu().contiguous()
                for name, m in policy_weights(agent, weights).items() for k, v in m.state_dict().items()}
+    # One metadata key: safetensors writes the metadata map in hash order, so two keys could swap
+    # between runs and the same weights would not give the same bytes.
+    header = json.dumps({"algo": agent.name, "format_version": FORMAT_VERSION}, sort_keys=True)
     with atomic_path(directory / "policy.safetensors") as tmp:
-        save_file(tensors, str(tmp), metadata={"algo": agent.name, "format_version": str(FORMAT_VERSION)})
+        save_file(tensors, str(tmp), metadata={"crane": header})
     write_json(directory / "policy.json", {"format_version": FORMAT_VERSION, "algo": agent.name,
                                             "package_version": __version__, "config": agent.cfg.to_dict(),
                                             "weights": weights, **(extra or {})})
@@ -60,18 +63,15 @@ def load_agent(directory: str | Path, device: str = "cpu"):
     meta_path, weights = directory / "policy.json", directory / "policy.safetensors"
     if not meta_path.exists() or not weights.exists():
         raise PolicyFileError(f"no policy at {directory}")
+    meta, cfg = read_policy_meta(directory)
     try:
-        meta = json.loads(meta_path.read_text())
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise PolicyFileError(f"policy at {directory} has format {meta.get('format_version')}, "
-                                  f"this crane reads {FORMAT_VERSION}")
-        cfg = TrainConfig.from_dict(meta["config"])
         tensors = load_file(str(weights), device=device)
-    except PolicyFileError:
-        raise
-    except Exception as e:  # corrupt JSON or safetensors
+    except Exception as e:  # safetensors raises several types for damaged files
         raise PolicyFileError(f"policy at {directory} is unreadable ({type(e).__name__}: {e})") from None
-    agent = make_agent(cfg, device)
+    try:
+        agent = make_agent(cfg, device)
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise PolicyFileError(f"policy at {directory} has a config its networks cannot be built from ({e})") from None
     for name, module in agent.policy_modules().items():
         prefix = name + "."
         sd = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
@@ -80,6 +80,31 @@ def load_agent(directory: str | Path, device: str = "cpu"):
         except RuntimeError as e:
             raise PolicyFileError(f"policy at {directory} does not match its config: {e}") from None
     return agent, meta
+
+
+def read_policy_meta(directory: Path) -> tuple[dict[str, Any], TrainConfig]:
+    """policy.json checked field by field: format, algo, weights and a config that validates."""
+    where = directory / "policy.json"
+    try:
+        meta = json.loads(where.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise PolicyFileError(f"policy at {directory} is unreadable (policy.json: {e})") from None
+    if not isinstance(meta, dict):
+        raise PolicyFileError(f"policy at {directory} is unreadable (policy.json is not an object)")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise PolicyFileError(f"policy at {directory} has format {meta.get('format_version')!r}, "
+                              f"this crane reads {FORMAT_VERSION}")
+    try:
+        cfg = load_config(meta.get("config"), f"{where}")
+    except ValueError as e:
+        raise PolicyFileError(f"policy at {directory} is unreadable: {e}") from None
+    if meta.get("algo") not in ALGOS or meta.get("algo") != cfg.algo:
+        raise PolicyFileError(f"policy at {directory} names algo {meta.get('algo')!r} and its config "
+                              f"{cfg.algo!r}: this crane reads {', '.join(ALGOS)}, one and the same")
+    if meta.get("weights", "online") not in POLICY_WEIGHTS:
+        raise PolicyFileError(f"policy at {directory} names weights {meta.get('weights')!r}, not one of "
+                              f"{', '.join(POLICY_WEIGHTS)}")
+    return meta, cfg
 
 
 class LearnedPlanner:
