@@ -11,7 +11,8 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ._common import console, user_errors
+from ._common import console, note, user_errors
+from ..artifacts import folder_lock
 from ..errors import CraneError
 
 
@@ -98,6 +99,7 @@ def validation_worlds(worlds: Path, eval_worlds: Optional[Path]) -> Optional[Pat
 
 @user_errors
 def train(
+    ctx: typer.Context,
     worlds: Path = typer.Option(Path("data/worlds/train"), help="Training world set (from `crane gen-worlds`)."),
     eval_worlds: Optional[Path] = typer.Option(
         None, help="Validation world set evaluated at each epoch end, which also picks best/ "
@@ -129,7 +131,7 @@ def train(
     import torch
 
     from ..learn.config import apply_overrides, profile_config, validate
-    from ..learn.run import prepare_run, run_training
+    from ..learn.run import check_run_dir
 
     if seeds is not None:
         if run is None:
@@ -159,10 +161,37 @@ def train(
         cfg = replace(cfg, device="cpu")
         console.print("[yellow]no CUDA device: the paper profile runs on the CPU (slowly)[/yellow]")
     run_dir = run or Path("runs") / f"{cfg.algo}-{cfg.her.strategy}-s{cfg.seed}"
+    check_run_dir(run_dir)
+    if resume and not run_dir.is_dir():
+        raise CraneError(f"nothing to resume at {run_dir}: no such run folder (run without --resume to start)")
     if resume and eval_worlds is None:  # a resumed run keeps the set it was evaluated on
         ev = recorded_eval_worlds(run_dir)
     else:
         ev = validation_worlds(worlds, eval_worlds)
+    with folder_lock(run_dir, " ".join(["crane", *sys.argv[1:]])) as lock:
+        if lock.stale:
+            note(f"took over a stale lock: {lock.stale}")
+        _train_locked(cfg, run_dir, worlds, ev, resume, force, explicit_settings(ctx, cfg))
+
+
+def explicit_settings(ctx: typer.Context, cfg) -> dict:
+    """The settings named by an option on the command line, which a resumed run must share."""
+    names = {"algo": "algo", "her": "her.strategy", "profile": "profile", "seed": "seed",
+             "episodes_per_epoch": "episodes_per_epoch", "device": "device", "threads": "torch_threads"}
+    out = {}
+    for param, setting in names.items():
+        source = ctx.get_parameter_source(param)
+        if source is not None and source.name == "COMMANDLINE":
+            value = cfg
+            for part in setting.split("."):
+                value = getattr(value, part)
+            out[setting] = value
+    return out
+
+
+def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: bool, force: bool,
+                  expect: dict) -> None:
+    from ..learn.run import prepare_run, run_training
 
     progress = Progress(TextColumn("[bold]epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("success {task.fields[success]}"), TextColumn("eval {task.fields[eval]}"),
@@ -178,7 +207,7 @@ def train(
                         eval="-" if last_eval is None else f"{last_eval:.2f}")
 
     trainer = prepare_run(cfg, run_dir, worlds, ev, resume, force, " ".join(["crane", *sys.argv[1:]]),
-                          on_episode=on_episode)
+                          on_episode=on_episode, expect=expect)
     state["trainer"] = trainer
     with progress:
         state["task"] = progress.add_task("train", total=trainer.cfg.total_episodes,

@@ -202,13 +202,19 @@ class Trainer:
             try:
                 out = self.agent.update(self.replay.sample(self.cfg.batch_size))
             except FloatingPointError as e:
-                raise TrainingDiverged(
-                    f"training diverged at episode {self.state.episode} ({e}); the last good checkpoint "
-                    f"is kept in {self.run_dir / 'checkpoints' / 'last'}") from None
+                raise TrainingDiverged(self._diverged_message(e)) from None
             for k, v in out.items():
                 sums.setdefault(k, []).append(v)
         self.last_update_s = time.perf_counter() - t0
         return {k: float(np.mean(v)) for k, v in sums.items()}
+
+    def _diverged_message(self, e: Exception) -> str:
+        ckpt = self.run_dir / "checkpoints" / "last"
+        if (ckpt / "state.json").is_file():
+            return (f"training diverged at episode {self.state.episode} ({e}); the last good checkpoint "
+                    f"is kept in {ckpt}: lower lr or grad_clip with --set and start over with --force")
+        return (f"training diverged at episode {self.state.episode} ({e}), before the first checkpoint "
+                "(written at the end of epoch 0): lower lr or grad_clip with --set and start over with --force")
 
     # ------------------------------------------------------------------ evaluation
     def _eval_plan(self) -> list[dict[str, Any]]:
@@ -321,9 +327,7 @@ class Trainer:
 
     def load_checkpoint(self) -> None:
         src = self.run_dir / "checkpoints" / "last"
-        meta = json.loads((src / "state.json").read_text())
-        if meta.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"checkpoint version {meta.get('version')} is not {CHECKPOINT_VERSION}")
+        meta = read_checkpoint_state(src / "state.json")
         blob = torch.load(src / "agent.pt", map_location=self.device, weights_only=True)
         for k, m in self.agent.modules().items():
             m.load_state_dict(blob[f"module.{k}"])
@@ -363,9 +367,44 @@ def _json_int(o):
     raise TypeError(type(o))
 
 
+# What `crane train` and `crane eval` write into a run folder: --force removes these, and only these.
+RUN_FOLDERS = ("checkpoints", "best", "eval", "eval-shield", "suite", "suite-shield")
+RUN_FILES = ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json")
+
+
+def is_run_folder(run_dir: Path) -> bool:
+    return any((run_dir / name).exists() for name in ("config.json", "checkpoints", "policy.json"))
+
+
 def clear_run(run_dir: Path) -> None:
-    """Remove a previous run's artifacts (a fresh, non-resumed run into an existing folder)."""
-    for name in ("checkpoints", "best"):
-        shutil.rmtree(run_dir / name, ignore_errors=True)
-    for name in ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json"):
-        (run_dir / name).unlink(missing_ok=True)
+    """Remove everything a previous run and its evaluations wrote (a fresh run into its folder),
+    temp leftovers included; files crane did not write stay."""
+    for entry in run_dir.iterdir():
+        base = entry.name.lstrip(".").split(".", 1)[0] if entry.name.startswith(".") else None
+        if entry.name in RUN_FOLDERS or (base in RUN_FOLDERS and entry.is_dir()):
+            shutil.rmtree(entry)
+        elif entry.name in RUN_FILES or (entry.name.startswith(".") and any(
+                entry.name.startswith(f".{name}.") for name in RUN_FILES)):
+            entry.unlink()
+
+
+STATE_FIELDS = {"episode": int, "epoch": int, "wall": (int, float), "best_eval": (int, float),
+                "agent_updates": int, "rng": dict, "replay_rng": dict, "config": dict}
+
+
+def read_checkpoint_state(path: Path) -> dict[str, Any]:
+    """checkpoints/last/state.json checked field by field, or ValueError saying which is wrong."""
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"{path} is not readable JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} is not a JSON object")
+    if meta.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path} has checkpoint version {meta.get('version')!r}, not {CHECKPOINT_VERSION}")
+    for name, kind in STATE_FIELDS.items():
+        value = meta.get(name)
+        if not isinstance(value, kind) or isinstance(value, bool) or (
+                isinstance(value, (int, float)) and not (np.isfinite(value) and (value >= 0 or name == "best_eval"))):
+            raise ValueError(f"{path} has no valid {name} ({value!r})")
+    return meta
