@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import typer
 
 from .commands import bench, compare, eval as eval_cmd, gen_worlds, train
@@ -20,7 +22,13 @@ app.command("compare")(compare.compare)
 app.command("bench")(bench.bench)
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main() -> None:
+    # SIGTERM (a job scheduler's stop) takes the path of Ctrl-C: one sentence, temp files removed.
+    signal.signal(signal.SIGTERM, _interrupt)
     app()
 
 

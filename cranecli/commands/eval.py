@@ -19,8 +19,9 @@ from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, 
                            TimeRemainingColumn)
 from rich.table import Table
 
+from ..artifacts import folder_lock
 from ..errors import CraneError
-from ._common import console, user_errors
+from ._common import console, note, user_errors
 
 
 # The generalisation suite spends its trials on distinct lifts: the repeats of a lift nearly always
@@ -109,14 +110,23 @@ def eval_(
 def _evaluate_one(factory, run_dir: Path, worlds: Path, out_dir: Path, seed: int,
                   trials: Optional[int], repeats: int, workers: Optional[int], backend: str,
                   address: Optional[str], lidar_noise: float, force: bool, command: str):
-    from ..evaluation.runner import EvalRequest, check_replace, execute, prepare
+    from ..evaluation.runner import EvalRequest, check_replace, prepare
 
     request = EvalRequest(
         factory=factory, worlds=worlds, out_dir=out_dir, run_dir=run_dir, seed=seed, trials=trials,
         repeats=repeats, workers=workers if workers is not None else (os.cpu_count() or 1),
         backend=backend, address=address, lidar_noise=lidar_noise, command=command)
     plan = prepare(request)
-    check_replace(plan, force)
+    with folder_lock(run_dir, command) as lock:
+        if lock.stale:
+            note(f"took over a stale lock: {lock.stale}")
+        check_replace(plan, force)
+        return _execute(plan, run_dir, worlds, out_dir, seed)
+
+
+def _execute(plan, run_dir: Path, worlds: Path, out_dir: Path, seed: int):
+    from ..evaluation.runner import execute
+
     if len(plan.trials) % plan.per_repeat:
         console.print(f"[yellow]note:[/yellow] {len(plan.trials)} trials is not a whole number of "
                       f"repeats of the {plan.per_repeat} lifts: some lifts get one repeat more")

@@ -18,13 +18,13 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..artifacts import ensure_writable_dir
+from ..artifacts import ensure_writable_dir, folder_lock
 from ..errors import CraneError
 from ..world.config import CraneConfig, WorldGenConfig, to_dict
 from ..world.generate import GENERATOR_CONSTANTS, generate_set
 from ..world.model import Task, World
 from ..world.storage import MANIFEST_FILE, load_set, write_set
-from ._common import console, user_errors
+from ._common import console, note, user_errors
 
 # Which random stream each set draws from: the test set never shares draws with training.
 SET_STREAMS = {"train": 0, "test": 1, "val": 2}
@@ -35,10 +35,21 @@ IDENTITY_KEYS = ("set", "seed", "stream", "first_world_id", "n_worlds", "tasks_p
                  "generator", "crane", "generator_constants")
 
 
+# What one set may hold: drawing a site takes about 0.1 s, so 10000 sites are some 20 minutes.
+MAX_WORLDS, MAX_TASKS = 10_000, 1_000
+SECONDS_PER_WORLD = 0.1
+
+
 def _check_counts(seed: int, train: int, test: int, val: int, tasks: int) -> None:
     for name, value in (("--train", train), ("--test", test), ("--val", val), ("--tasks", tasks)):
         if value < 1:
             raise CraneError(f"{name} must be at least 1 (got {value})")
+        limit = MAX_TASKS if name == "--tasks" else MAX_WORLDS
+        if value > limit:
+            hours = value * SECONDS_PER_WORLD / 3600 if name != "--tasks" else None
+            raise CraneError(f"{name} {value} is more than the {limit} a set may hold"
+                             + (f" (drawing them would take about {hours:.0f} hours)" if hours else "")
+                             + f": pass {name} {limit} or fewer")
     if seed < 0:
         raise CraneError(f"--seed must be a non-negative integer (got {seed})")
 
@@ -135,7 +146,14 @@ def gen_worlds(
     for name, _, _ in plan:
         _check_existing(out / name, manifests[name], force)
     ensure_writable_dir(out)
+    with folder_lock(out, "crane gen-worlds") as lock:
+        if lock.stale:
+            note(f"took over a stale lock: {lock.stale}")
+        _generate(out, plan, manifests, seed, tasks, cfg, crane)
 
+
+def _generate(out: Path, plan: list, manifests: dict, seed: int, tasks: int, cfg: WorldGenConfig,
+              crane: CraneConfig) -> None:
     generated: dict[str, tuple[list[World], list[Task]]] = {}
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())

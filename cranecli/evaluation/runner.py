@@ -17,7 +17,9 @@ import math
 import multiprocessing
 import os
 import re
+import signal
 import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -31,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
-from ..artifacts import atomic_dir, sha256_file
+from ..artifacts import atomic_dir, recover_dir, sha256_file
 from ..errors import CraneError
 from ..world.scene import quiet_stdout
 from ..world.config import EnvConfig, from_dict, to_dict
@@ -42,6 +44,8 @@ from .stats import agreement, bootstrap_interval, lift_matrix
 from .protocol import REPEATS, Trial
 
 PlannerFactory = Callable[[], Planner]
+# Bounds of what one evaluation can finish (a protocol is built in memory before any trial runs).
+MAX_REPEATS, MAX_TRIALS, MAX_WORKERS_PER_CORE = 1000, 1_000_000, 4
 BACKENDS = ("local", "ray")
 # Wall-clock columns: the only ones that differ between two evaluations of the same protocol.
 TIMING_COLUMNS = ("decision_ms_mean", "decision_ms_p99", "planning_ms", "decision_ms")
@@ -308,8 +312,31 @@ def _worker_runner(job: EvalJob) -> TrialRunner:
     return runner
 
 
-def _init_worker(job: EvalJob) -> None:
+def _die_with_parent(parent: int) -> None:
+    """A worker must not outlive a parent that was killed (SIGKILL runs no cleanup in the parent).
+
+    Linux: the kernel sends SIGKILL when the parent dies (PR_SET_PDEATHSIG); elsewhere, and as a
+    check that the parent had not already died before that, a thread watches the parent's PID."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _init_worker(job: EvalJob, parent: int) -> None:
     global _WORKER
+    # Ctrl-C reaches the whole process group: the parent stops the pool, a worker just stops.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
     _WORKER = _worker_runner(job)
 
 
@@ -365,7 +392,7 @@ def _run_pool(job: EvalJob, trials: Sequence[Trial], workers: int,
     """A spawned process pool: spawn, not fork, because a forked torch or pybullet is not safe."""
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                               initargs=(job,))
+                               initargs=(job, os.getpid()))
     out: list[TrialResult] = []
     try:
         pending = {pool.submit(_run_in_worker, t) for t in trials}
@@ -606,6 +633,7 @@ def check_replace(plan: "EvalPlan", force: bool) -> None:
     """Refuse to replace an evaluation made from other inputs unless --force: it may be the only
     record of a policy that is gone, and compare reads it."""
     out = plan.request.out_dir
+    recover_dir(out)
     if force or not out.exists():
         return
     try:
@@ -630,10 +658,19 @@ def prepare(request: EvalRequest) -> EvalPlan:
         raise CraneError(f"--backend must be one of {', '.join(BACKENDS)} (got {request.backend!r})")
     if request.workers < 1:
         raise CraneError(f"--workers must be at least 1 (got {request.workers})")
-    if request.lidar_noise < 0:
+    cores = os.cpu_count() or 1
+    if request.backend == "local" and request.workers > MAX_WORKERS_PER_CORE * cores:
+        raise CraneError(f"--workers {request.workers} is more than {MAX_WORKERS_PER_CORE} per CPU core of "
+                         f"this machine ({cores} cores): pass --workers {cores}")
+    if request.repeats > MAX_REPEATS:
+        raise CraneError(f"--repeats {request.repeats} is more than the {MAX_REPEATS} a protocol may have")
+    if not math.isfinite(request.lidar_noise) or request.lidar_noise < 0:
         raise CraneError(f"--lidar-noise must be a non-negative standard deviation in metres "
                          f"(got {request.lidar_noise})")
     ws = load_set(request.worlds)
+    if len(ws.tasks) * request.repeats > MAX_TRIALS:
+        raise CraneError(f"{len(ws.tasks)} lifts x --repeats {request.repeats} is more than the {MAX_TRIALS} "
+                         "trials an evaluation may hold: lower --repeats")
     protocol = build_protocol(ws, request.seed, request.repeats)
     trials = select_trials(protocol, request.trials)
     planner = request.factory()
