@@ -123,12 +123,18 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, new)
-    except BaseException:
+    except BaseException as e:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(e, OSError):  # e.g. another writer's .new in the way: callers lock to avoid it
+            raise CraneError(f"cannot move the new {path.name} into place: {e.strerror or e}") from None
         raise
-    if path.exists():
-        os.replace(path, old)
-    os.replace(new, path)
+    try:
+        if path.exists():
+            os.replace(path, old)
+        os.replace(new, path)
+    except OSError as e:
+        raise CraneError(f"cannot move the new {path.name} into place ({e.strerror or e}): the next "
+                         "command finishes the swap") from None
     shutil.rmtree(old, ignore_errors=True)
 
 

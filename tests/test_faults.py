@@ -274,6 +274,23 @@ def test_run_folders_have_one_writer_and_checked_resumes(ws, case):
             p.wait()
 
 
+def test_two_trainings_into_one_run_do_not_mix(ws):
+    """Two seeds into one --run at once: one trains, the other is refused; config and weights agree."""
+    run = ws / "both"
+    procs = [subprocess.Popen([sys.executable, "-m", "cranecli.cli", *[a.format(ws=ws) for a in TRAIN],
+                               "--run", str(run), "--seed", str(seed)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True, env=child_env()) for seed in (1, 2)]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    assert sorted(rc for rc, _ in results) == [0, 1], results
+    err = next(e for rc, e in results if rc)
+    assert "being written" in err or "already holds a run" in err, err
+    assert "Traceback" not in err
+    config = json.loads((run / "config.json").read_text())
+    policy = json.loads((run / "policy.json").read_text())
+    assert config["seed"] == policy["config"]["seed"] == json.loads(
+        (run / "checkpoints" / "last" / "state.json").read_text())["config"]["seed"]
+
+
 def test_a_stale_lock_is_named_and_taken_over(ws):
     pid = dead_pid()
     (ws / "run" / LOCK_NAME).write_text(json.dumps({"pid": pid, "command": "crane train"}))

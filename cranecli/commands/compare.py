@@ -12,9 +12,9 @@ import typer
 from rich import box
 from rich.table import Table
 
-from ..artifacts import recover_dir
+from ..artifacts import folder_lock, recover_dir
 from ..errors import CraneError
-from ._common import console, user_errors
+from ._common import console, note, user_errors
 
 EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
 
@@ -51,7 +51,11 @@ def compare(
             recover_dir(folder)
     loaded = [load_run_eval(r, eval_name) for r in runs]
     out = out or Path("reports") / "-vs-".join(r.label.replace("/", "-") for r in loaded)
-    report = write_report(loaded, out, worlds, pool)
+    # One compare at a time writes beside --out (the lock lives in its parent, which outlives it).
+    with folder_lock(out.parent if str(out.parent) else Path("."), "crane compare") as lock:
+        if lock.stale:
+            note(f"took over a stale lock: {lock.stale}")
+        report = write_report(loaded, out, worlds, pool)
     table = Table(title=f"crane compare ({report.out_dir / 'table.md'} has every column)",
                   box=box.SIMPLE_HEAD, pad_edge=False)
     for col in CONSOLE_HEADINGS:
