@@ -3,7 +3,9 @@
 Decision time: one deterministic action from a history window, batch 1, one thread (the planner's
 per-step cost on one CPU core); the shielded decision adds scoring the candidates and the shield's
 check of every lidar return. Update time: one optimisation step of the default profile's hybrid
-agent on a full-size batch (every network and the replay sampling included).
+agent on a full-size batch (every network and the replay sampling included). Dense rate: a fixed
+float32 matmul on the update's threads, so `update_ms * dense_gflops` compares update speed across
+machines (a machine twice as fast at dense arithmetic halves update_ms).
 """
 
 from __future__ import annotations
@@ -35,6 +37,22 @@ def _replay_for(cfg, agent, rng: np.random.Generator) -> EpisodeReplay:
                        ach[-1].astype(np.float32), act.astype(np.float32), np.zeros(T, bool),
                        np.full(T, 0.05, np.float32)))
     return rb
+
+
+def dense_gflops(threads: int, size: int = 2048, repeats: int = 3) -> float:
+    """GFLOP/s of a size^3 float32 matmul on `threads` torch threads (median of `repeats`)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.rand(size, size, generator=gen), torch.rand(size, size, generator=gen)
+    a @ b  # warm-up
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        runs.append(2 * size ** 3 / (time.perf_counter() - t) / 1e9)
+    torch.set_num_threads(old)
+    return statistics.median(runs)
 
 
 def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict[str, float]:
@@ -85,8 +103,9 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
         for _ in range(10):
             agent.update(rb.sample(cfg.batch_size))
         updates.append((time.perf_counter() - t) / 10 * 1e3)
+    dense = dense_gflops(cfg.torch_threads)
     torch.set_num_threads(threads)
     return {"decision_ms": statistics.median(decisions),
             "shielded_decision_ms": statistics.median(shielded_ms), "update_ms": statistics.median(updates),
             "update_batch": float(cfg.batch_size), "update_threads": float(cfg.torch_threads),
-            "replay_bytes_per_step": rb.bytes_per_step()}
+            "replay_bytes_per_step": rb.bytes_per_step(), "dense_gflops": dense}
