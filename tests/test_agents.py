@@ -266,7 +266,8 @@ def test_trainer_runs_each_agent_on_the_toy(algo, tmp_path):
 
 
 def test_unrolled_lstm_used_for_acting_equals_torch_lstm():
-    """Acting (batch 1, no grad) takes the unrolled cell; learning takes nn.LSTM: same function."""
+    """With and without grad the encoder computes nn.LSTM's function (tests/test_fast_path.py
+    checks every path, acting's cached gates included, against the plain torch.nn modules)."""
     from cranecli.learn.networks import Encoder
     from cranecli.learn.config import NetConfig
 

@@ -34,7 +34,7 @@ class Inputs:
         """lidar (B, H, N) uint8 or float in [0, 1]; state (B, H, 6); achieved (B, H, 3); goal (B, 3)."""
         d = self.device
         lid = torch.as_tensor(lidar, device=d)
-        lid = lid.float() / 255.0 if lid.dtype == torch.uint8 else lid.float()
+        lid = lid / 255.0 if lid.dtype == torch.uint8 else lid.float()  # one pass: uint8 / float -> float
         ach = torch.as_tensor(achieved, dtype=torch.float32, device=d)
         g = torch.as_tensor(goal, dtype=torch.float32, device=d)
         vec = torch.cat([torch.as_tensor(state, dtype=torch.float32, device=d),
@@ -48,8 +48,9 @@ class Inputs:
 def soft_update(target: nn.Module, source: nn.Module, polyak: float) -> None:
     """target <- polyak * target + (1 - polyak) * source (the paper's decay coefficient 0.995)."""
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters()):
-            t.mul_(polyak).add_(s, alpha=1.0 - polyak)
+        ts, ss = list(target.parameters()), list(source.parameters())
+        torch._foreach_mul_(ts, polyak)  # the same two steps per tensor, one call for all
+        torch._foreach_add_(ts, ss, alpha=1.0 - polyak)
 
 
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
@@ -116,13 +117,13 @@ class TwinCriticNets:
     def critic_step(self, loss: torch.Tensor) -> None:
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(self.critic_params, self.cfg.grad_clip)
+        nn.utils.clip_grad_norm_(self.critic_params, self.cfg.grad_clip, foreach=True)
         self.critic_opt.step()
 
     def actor_step(self, loss: torch.Tensor) -> None:
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip)
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip, foreach=True)
         self.actor_opt.step()
 
     def update_targets(self) -> None:

@@ -40,16 +40,9 @@ from torch import nn
 from ..world.env import DISCRETE_ACTIONS
 from .common import Inputs, adam, finite_or_raise, soft_update
 from .config import NetConfig, TrainConfig
-from .networks import Encoder, init_orthogonal, mlp
+from .networks import Encoder, conv_circular, init_orthogonal, mlp, nhwc_features, scans_nhwc
 
 N_ACTIONS = len(DISCRETE_ACTIONS)
-
-
-def _pad_same(x: torch.Tensor, ka: int, kr: int) -> torch.Tensor:
-    """'Same' padding for (N, C, azimuth, rows): circular in azimuth (the scan wraps), zeros in rows."""
-    pa, pr = (ka - 1) // 2, (kr - 1) // 2
-    x = F.pad(x, (0, 0, pa, ka - 1 - pa), mode="circular")
-    return F.pad(x, (pr, kr - 1 - pr, 0, 0))
 
 
 class ResidualBlock(nn.Module):
@@ -63,9 +56,11 @@ class ResidualBlock(nn.Module):
                      if c_in != c_out or tuple(stride) != (1, 1) else nn.Identity())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.relu(self.conv1(_pad_same(x, 3, 3)))
-        y = self.conv2(_pad_same(y, 3, 3))
-        return F.relu(y + self.proj(x))
+        """x (N, azimuth, rows, C), 'same' padding circular in azimuth (networks.conv_circular)."""
+        y = F.relu(conv_circular(self.conv1, x))
+        y = conv_circular(self.conv2, y)
+        skip = x if isinstance(self.proj, nn.Identity) else self.proj(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
+        return F.relu(y + skip)
 
 
 class ResidualTrunk(nn.Module):
@@ -81,16 +76,11 @@ class ResidualTrunk(nn.Module):
             c_in = c_out
         self.blocks = nn.Sequential(*blocks)
         with torch.no_grad():
-            self.out_dim = int(self._conv(torch.zeros(1, 1, cols, rows)).shape[1])
-
-    def _conv(self, x: torch.Tensor) -> torch.Tensor:
-        ka, kr = self.stem.kernel_size
-        x = F.relu(self.stem(_pad_same(x, ka, kr)))
-        return self.blocks(x).flatten(1)
+            self.out_dim = int(self(torch.zeros(1, rows * cols)).shape[1])
 
     def forward(self, lidar: torch.Tensor) -> torch.Tensor:
-        x = lidar.view(-1, self.rows, self.cols).transpose(1, 2).unsqueeze(1)  # (N, 1, cols, rows)
-        return self._conv(x)
+        x = F.relu(conv_circular(self.stem, scans_nhwc(lidar, self.rows, self.cols)))
+        return nhwc_features(self.blocks(x))
 
 
 class ResidualEncoder(Encoder):
@@ -178,7 +168,7 @@ class DuelingDQN:
         loss = F.smooth_l1_loss(q, y)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], cfg.grad_clip)
+        nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], cfg.grad_clip, foreach=True)
         self.opt.step()
         self.updates += 1
         self.update_targets()

@@ -13,6 +13,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.optim.optimizer import register_optimizer_step_post_hook
 
 from .config import NetConfig
 
@@ -46,6 +47,49 @@ def goal_features(achieved: torch.Tensor, goal: torch.Tensor, max_step: torch.Te
     return torch.cat([sign, *scaled, (cart(g) - cart(achieved)) / 40.0], dim=-1)
 
 
+def _used_pad(length: int, kernel: int, stride: int, front: int) -> int:
+    """Padding after `length` that a conv with this front padding reads: the 'same' padding's
+    back part (kernel - 1 - front) minus what the stride never reaches."""
+    out = (length + kernel - 1 - kernel) // stride + 1
+    return max(0, (out - 1) * stride + kernel - front - length)
+
+
+def conv_circular(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """conv on x (N, azimuth, rows, C) with 'same' padding, circular in azimuth and zero in rows;
+    returns (N, azimuth', rows', C') in the same layout.
+
+    The same values as padding F.pad(circular) then F.pad(zeros) with front (k - 1) // 2 and back
+    k - 1 - front in each axis and a padding-free conv, in fewer and cheaper steps: the azimuth wrap
+    is one index_select with only the pad the strided kernel reads; the rows' zeros go to the conv's
+    own padding when that gives the same output; the (N, A, R, C) layout is channels_last to the
+    conv, which oneDNN runs (forward and backward) faster than NCHW on these shapes.
+    """
+    (ka, kr), (sa, sr) = conv.kernel_size, conv.stride
+    A, R = x.shape[1], x.shape[2]
+    fa, fr = (ka - 1) // 2, (kr - 1) // 2
+    ba, br = _used_pad(A, ka, sa, fa), _used_pad(R, kr, sr, fr)
+    if fa or ba:
+        wrap = torch.arange(-fa, A + ba, device=x.device) % A
+        x = x.index_select(1, wrap)
+    out_r = (R + kr - 1 - kr) // sr + 1
+    if br <= fr and (R + 2 * fr - kr) // sr + 1 == out_r:
+        pad = fr  # symmetric: any zero column beyond the used ones is never read
+    else:
+        x, pad = F.pad(x, (0, 0, fr, br)), 0
+    y = F.conv2d(x.permute(0, 3, 1, 2), conv.weight, conv.bias, conv.stride, (0, pad))
+    return y.permute(0, 2, 3, 1)
+
+
+def scans_nhwc(lidar: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+    """(N, rows * cols) row-major scans -> (N, cols, rows, 1): azimuth first, one channel."""
+    return lidar.view(-1, rows, cols).transpose(1, 2).unsqueeze(-1)
+
+
+def nhwc_features(x: torch.Tensor) -> torch.Tensor:
+    """(N, A, R, C) -> (N, C * A * R) in NCHW order, the order the LSTM's input weights expect."""
+    return x.permute(0, 3, 1, 2).reshape(x.shape[0], -1)
+
+
 class LidarTrunk(nn.Module):
     """Three convolutions (paper kernels 8x4, 4x2, 3x1) with ReLU, circular in azimuth."""
 
@@ -58,21 +102,52 @@ class LidarTrunk(nn.Module):
             c_in = c_out
         self.convs = nn.ModuleList(layers)
         with torch.no_grad():
-            self.out_dim = int(self._conv(torch.zeros(1, 1, cols, rows)).shape[1])
-
-    def _conv(self, x: torch.Tensor) -> torch.Tensor:
-        for conv in self.convs:
-            ka, kr = conv.kernel_size
-            pa, pr = (ka - 1) // 2, (kr - 1) // 2
-            x = F.pad(x, (0, 0, pa, ka - 1 - pa), mode="circular")  # azimuth wraps
-            x = F.pad(x, (pr, kr - 1 - pr, 0, 0))  # rows: zero padding
-            x = F.relu(conv(x))
-        return x.flatten(1)
+            self.out_dim = int(self(torch.zeros(1, rows * cols)).shape[1])
 
     def forward(self, lidar: torch.Tensor) -> torch.Tensor:
         """(N, rows * cols) -> (N, out_dim)."""
-        x = lidar.view(-1, self.rows, self.cols).transpose(1, 2).unsqueeze(1)  # (N, 1, cols, rows)
-        return self._conv(x)
+        x = scans_nhwc(lidar, self.rows, self.cols)
+        for conv in self.convs:
+            x = F.relu(conv_circular(conv, x))
+        return nhwc_features(x)
+
+
+def lstm_input_gates(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor:
+    """x (B, H, D) -> the input part of the LSTM's gates (B, H, 4 hidden), both biases included:
+    one matmul over all frames of the batch instead of one per time step."""
+    B, H, D = x.shape
+    bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
+    return torch.addmm(bias, x.reshape(B * H, D), lstm.weight_ih_l0.t()).view(B, H, -1)
+
+
+def lstm_last(lstm: nn.LSTM, gates_in: torch.Tensor) -> torch.Tensor:
+    """The last output of a one-layer nn.LSTM (zero initial state) from its input gates (B, H, 4 hidden).
+
+    torch's gate order i, f, g, o. The first step has h = c = 0, so it skips the recurrent matmul
+    and the forget gate (both contribute exact zeros). Equal to nn.LSTM within float rounding
+    (tests/test_fast_path.py), and faster with autograd than its fused oneDNN kernel here.
+    """
+    h = c = None
+    for t in range(gates_in.shape[1]):
+        g = gates_in[:, t] if h is None else torch.addmm(gates_in[:, t], h, lstm.weight_hh_l0.t())
+        i, f, gg, o = g.chunk(4, dim=1)
+        c_new = torch.sigmoid(i) * torch.tanh(gg)
+        c = c_new if c is None else torch.sigmoid(f) * c + c_new
+        h = torch.sigmoid(o) * torch.tanh(c)
+    return h
+
+
+# Optimiser steps taken in this process. A fused Adam step writes the weights in place without bumping
+# their version counters, so the acting cache (Encoder._acting_gates) reads this count as well.
+_optimizer_steps = 0
+
+
+def _count_step(optimizer, args, kwargs) -> None:
+    global _optimizer_steps
+    _optimizer_steps += 1
+
+
+register_optimizer_step_post_hook(_count_step)
 
 
 class Encoder(nn.Module):
@@ -81,6 +156,7 @@ class Encoder(nn.Module):
     Returns the LSTM's last output joined with the newest frame's vector (state and goal features):
     the paper feeds the positions only into the LSTM, where 15 numbers meet 1024 lidar features; the
     skip connection hands the heads the goal direction directly (a departure, measured in the README).
+    The LSTM's weights live in an nn.LSTM (checkpoint names unchanged); its math is lstm_last.
     """
 
     def __init__(self, cfg: NetConfig, rows: int, cols: int, vec_dim: int):
@@ -96,6 +172,8 @@ class Encoder(nn.Module):
         self.lstm = nn.LSTM(self.trunk.out_dim + vec_dim, cfg.lstm_hidden, batch_first=True)
         self.skip = cfg.vec_skip
         self.out_dim = cfg.lstm_hidden + (vec_dim if self.skip else 0)
+        self._seen: dict[bytes, torch.Tensor] = {}  # acting: scan bytes -> its lidar gates
+        self._seen_weights: tuple = ()
 
     def sector_closeness(self, lidar: torch.Tensor) -> torch.Tensor:
         """(B, H, rows * cols) -> (B, H, sectors): 1 - the shortest range in each azimuth sector."""
@@ -107,31 +185,45 @@ class Encoder(nn.Module):
         B, H = lidar.shape[:2]
         if self.sectors:
             vec = torch.cat([vec, self.sector_closeness(lidar)], dim=-1)
-        f = self.trunk(lidar.reshape(B * H, -1)).view(B, H, -1)
-        x = torch.cat([f, vec], dim=-1)
-        if B <= self.UNROLL_MAX_BATCH and not torch.is_grad_enabled():
-            last = self._lstm_unrolled(x)
+        if B == 1 and not torch.is_grad_enabled() and lidar.device.type == "cpu":
+            gates_in = self._acting_gates(lidar[0], vec[0])[None]
         else:
-            last = self.lstm(x)[0][:, -1]
-        h = F.relu(last)
+            f = self.trunk(lidar.reshape(B * H, -1)).view(B, H, -1)
+            gates_in = lstm_input_gates(self.lstm, torch.cat([f, vec], dim=-1))
+        h = F.relu(lstm_last(self.lstm, gates_in))
         return torch.cat([h, vec[:, -1]], dim=-1) if self.skip else h
 
-    # Acting runs batch 1, where torch's fused LSTM kernel is slow: a decision took 2.11 ms with it
-    # and 1.40 ms unrolled (README, benchmarks). Same weights, gate order i, f, g, o: equal to
-    # nn.LSTM within float rounding (tests/test_agents.py).
-    UNROLL_MAX_BATCH = 4
+    # Acting sees each scan in `history` consecutive windows. The lidar part of the LSTM's input
+    # gates (trunk, then W_ih[:, :out_dim]) depends on the scan and the weights only, so it is kept
+    # per scan and reused while the weights stay the same: a decision runs the trunk and that
+    # 1024 x 1024 product on the newest scan alone. The state/goal part is recomputed (the goal
+    # changes between tasks).
+    SEEN_MAX = 16
 
-    def _lstm_unrolled(self, x: torch.Tensor) -> torch.Tensor:
-        """The LSTM's last output for x (B, H, D): one input projection for all H frames, then H cells."""
-        lstm = self.lstm
-        gates_in = F.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0)
-        h = x.new_zeros(x.shape[0], lstm.hidden_size)
-        c = torch.zeros_like(h)
-        for t in range(x.shape[1]):
-            i, f, g, o = (gates_in[:, t] + F.linear(h, lstm.weight_hh_l0, lstm.bias_hh_l0)).chunk(4, dim=1)
-            c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-            h = torch.sigmoid(o) * torch.tanh(c)
-        return h
+    def _weights_id(self) -> tuple:
+        """Changes whenever a weight the cached gates depend on is replaced or written in place:
+        by an optimiser step, a load_state_dict or a Polyak update (both bump the versions)."""
+        ps = [*self.trunk.parameters(), self.lstm.weight_ih_l0]
+        return (_optimizer_steps, *((p.data_ptr(), p._version) for p in ps))
+
+    def _acting_gates(self, lidar: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
+        """Input gates (H, 4 hidden) of one window: lidar (H, rows * cols), vec (H, V)."""
+        wid = self._weights_id()
+        if wid != self._seen_weights:
+            self._seen.clear()
+            self._seen_weights = wid
+        keys = [lidar[t].numpy().tobytes() for t in range(lidar.shape[0])]
+        new = [t for t, k in enumerate(keys) if k not in self._seen]
+        if new:
+            w_lidar = self.lstm.weight_ih_l0[:, : self.trunk.out_dim]
+            gates = self.trunk(lidar[new]) @ w_lidar.t()
+            for t, g in zip(new, gates):
+                self._seen[keys[t]] = g
+            while len(self._seen) > self.SEEN_MAX:
+                del self._seen[next(iter(self._seen))]
+        w_vec = self.lstm.weight_ih_l0[:, self.trunk.out_dim:]
+        bias = self.lstm.bias_ih_l0 + self.lstm.bias_hh_l0
+        return torch.stack([self._seen[k] for k in keys]) + torch.addmm(bias, vec, w_vec.t())
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
