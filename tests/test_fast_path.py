@@ -1,7 +1,7 @@
 """The fast networks compute the plain torch.nn function: forward values and gradients.
 
 The reference below is the straightforward form (F.pad circular + zero padding, NCHW nn.Conv2d, the
-nn.LSTM module itself); each agent is built twice from one seed, one with its encoders' forward
+nn.LSTM module itself, the multi-pass critic's three whole passes); each agent is built twice from one seed, one with its encoders' forward
 swapped for the reference, and both take the same updates on fixed batches (the default profile's
 networks on the full 16 x 128 lidar, and the smoke networks on the toy). Acting (batch 1, cached
 lidar gates) is checked against the reference too, also after the weights changed.
@@ -20,7 +20,7 @@ from cranecli.learn.agents import make_agent
 from cranecli.learn.bench import _replay_for
 from cranecli.learn.config import profile_config
 from cranecli.learn.dueling_dqn import ResidualTrunk
-from cranecli.learn.networks import Encoder, LidarTrunk
+from cranecli.learn.networks import Encoder, LidarTrunk, MultiPassQ
 
 from test_agents import ALGOS, fixed_batch, small_cfg
 
@@ -57,10 +57,21 @@ def reference_forward(enc: Encoder, lidar: torch.Tensor, vec: torch.Tensor) -> t
     return torch.cat([h, vec[:, -1]], dim=-1) if enc.skip else h
 
 
+def reference_multipass(q: MultiPassQ, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """MP-DQN as written: every pass through the whole head on [z, x masked to x_k]."""
+    B = h.shape[0]
+    z = F.relu(q.state_fc(h))
+    xm = x[:, None, :] * q.eye[None]
+    zz = z[:, None, :].expand(B, q.n, z.shape[-1])
+    return torch.diagonal(q.head(torch.cat([zz, xm], dim=-1)), dim1=1, dim2=2)
+
+
 def with_reference_encoders(agent):
     for name, m in agent.modules().items():
         if name.startswith("encoder"):
             m.forward = types.MethodType(reference_forward, m)
+        if isinstance(m, MultiPassQ):
+            m.forward = types.MethodType(reference_multipass, m)
     return agent
 
 

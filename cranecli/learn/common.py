@@ -34,7 +34,8 @@ class Inputs:
         """lidar (B, H, N) uint8 or float in [0, 1]; state (B, H, 6); achieved (B, H, 3); goal (B, 3)."""
         d = self.device
         lid = torch.as_tensor(lidar, device=d)
-        lid = lid / 255.0 if lid.dtype == torch.uint8 else lid.float()  # one pass: uint8 / float -> float
+        # In place on the new float copy: one tensor fewer to allocate than float() / 255.
+        lid = lid.float().div_(255.0) if lid.dtype == torch.uint8 else lid.float()
         ach = torch.as_tensor(achieved, dtype=torch.float32, device=d)
         g = torch.as_tensor(goal, dtype=torch.float32, device=d)
         vec = torch.cat([torch.as_tensor(state, dtype=torch.float32, device=d),

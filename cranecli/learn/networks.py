@@ -253,11 +253,14 @@ class MultiPassQ(nn.Module):
 
     def forward(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """h (B, in), x (B, 3) -> Q (B, 3)."""
-        B = h.shape[0]
         z = F.relu(self.state_fc(h))
-        xm = x[:, None, :] * self.eye[None]  # (B, 3 passes, 3): pass k keeps x_k
-        zz = z[:, None, :].expand(B, self.n, z.shape[-1])
-        q = self.head(torch.cat([zz, xm], dim=-1))  # (B, 3 passes, 3)
+        # Pass k feeds [z, x_k e_k] to the head's first layer W = [W_z, W_x]: W_z z + b is the same
+        # for all passes (computed once), and pass k adds x_k W_x[:, k].
+        first = self.head[0]
+        w_z, w_x = first.weight[:, : -self.n], first.weight[:, -self.n:]
+        shared = F.linear(z, w_z, first.bias)  # (B, hidden)
+        pre = shared[:, None, :] + x[:, :, None] * w_x.t()[None]  # (B, 3 passes, hidden)
+        q = self.head[1:](pre)  # (B, 3 passes, 3)
         return torch.diagonal(q, dim1=1, dim2=2)  # Q_k from pass k
 
 
