@@ -1,11 +1,12 @@
 """Learning figures for `crane bench`: decision time, update time, replay bytes per step.
 
 Decision time: one deterministic action from a history window, batch 1, one thread (the planner's
-per-step cost on one CPU core); the shielded decision adds scoring the candidates and the shield's
-check of every lidar return. Update time: one optimisation step of the default profile's hybrid
-agent on a full-size batch (every network and the replay sampling included). Dense rate: a fixed
-float32 matmul on the update's threads, so `update_ms * dense_gflops` compares update speed across
-machines (a machine twice as fast at dense arithmetic halves update_ms).
+per-step cost on one CPU core), each window one new scan after the last, as in an episode; the
+shielded decision adds scoring the candidates and the shield's check of every lidar return. Update
+time: one optimisation step of the default profile's hybrid agent on a full-size batch (every
+network and the replay sampling included). Dense rate: a fixed float32 matmul on the update's
+threads, so `update_ms * dense_gflops` compares update speed across machines (a machine twice as
+fast at dense arithmetic halves update_ms).
 """
 
 from __future__ import annotations
@@ -67,29 +68,36 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
     win = (rng.random((H, n)).astype(np.float32), rng.random((H, 6)).astype(np.float32),
            np.tile([1.0, 20.0, 5.0], (H, 1)).astype(np.float32), np.array([2.0, 30.0, 3.0], np.float32))
 
+    # Acting slides its window by one new scan a step (and reuses work on the scans it has seen),
+    # so each decision here does too: window i holds scans i .. i + H - 1 of 200 + H random scans.
+    scans = rng.random((200 + H, n)).astype(np.float32)
+
+    def window(i: int) -> tuple:
+        return (scans[i:i + H], *win[1:])
+
     torch.set_num_threads(1)
-    for _ in range(20):
-        agent.act(*win, explore=False, rng=rng)
+    for i in range(20):
+        agent.act(*window(i), explore=False, rng=rng)
     decisions = []
     for _ in range(repeats):
         t = time.perf_counter()
-        for _ in range(200):
-            agent.act(*win, explore=False, rng=rng)
+        for i in range(200):
+            agent.act(*window(i), explore=False, rng=rng)
         decisions.append((time.perf_counter() - t) / 200 * 1e3)
     # The same decision behind the lidar shield: candidates scored, every return of a full scan
     # (a random window hits on all 2048 rays: the worst case) checked against each move.
     shield = LidarShield(cfg.env, 0.5)
     scan = win[0][-1].reshape(cfg.env.lidar.rows, cfg.env.lidar.columns) * cfg.env.lidar.max_range
 
-    def shielded() -> None:
-        actions, scores, tiers = agent.candidates(*win)
+    def shielded(i: int) -> None:
+        actions, scores, tiers = agent.candidates(*window(i))
         shield.choose(scan, win[2][-1], agent.action_mode, actions, scores, tiers)
 
     shielded_ms = []
     for _ in range(repeats):
         t = time.perf_counter()
-        for _ in range(200):
-            shielded()
+        for i in range(200):
+            shielded(i)
         shielded_ms.append((time.perf_counter() - t) / 200 * 1e3)
 
     if pinned is not None:
