@@ -210,20 +210,22 @@ class Encoder(nn.Module):
         """Input gates (H, 4 hidden) of one window: lidar (H, rows * cols), vec (H, V)."""
         wid = self._weights_id()
         if wid != self._seen_weights:
+            w, d = self.lstm.weight_ih_l0, self.trunk.out_dim
+            # Contiguous copies of the two column blocks: a product with the strided slice of
+            # W_ih was about twice as slow at batch 1.
+            self._w_lidar, self._w_vec = w[:, :d].contiguous(), w[:, d:].contiguous()
+            self._bias = self.lstm.bias_ih_l0 + self.lstm.bias_hh_l0
             self._seen.clear()
             self._seen_weights = wid
         keys = [lidar[t].numpy().tobytes() for t in range(lidar.shape[0])]
         new = [t for t, k in enumerate(keys) if k not in self._seen]
         if new:
-            w_lidar = self.lstm.weight_ih_l0[:, : self.trunk.out_dim]
-            gates = self.trunk(lidar[new]) @ w_lidar.t()
+            gates = F.linear(self.trunk(lidar[new]), self._w_lidar)
             for t, g in zip(new, gates):
                 self._seen[keys[t]] = g
             while len(self._seen) > self.SEEN_MAX:
                 del self._seen[next(iter(self._seen))]
-        w_vec = self.lstm.weight_ih_l0[:, self.trunk.out_dim:]
-        bias = self.lstm.bias_ih_l0 + self.lstm.bias_hh_l0
-        return torch.stack([self._seen[k] for k in keys]) + torch.addmm(bias, vec, w_vec.t())
+        return torch.stack([self._seen[k] for k in keys]) + F.linear(vec, self._w_vec, self._bias)
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
