@@ -151,6 +151,14 @@ def test_encoder_forward_and_acting_equal_the_reference(algo):
 
     acting_matches()
     assert enc._seen
+    # An episode's worth of windows, more scans than the cache holds, one scan (a clear sky) in
+    # every window: what stays in the window stays usable.
+    clear = torch.ones_like(lid[0, 0])
+    scans = [clear if j % 3 == 0 else lid[j % lid.shape[0], j % lid.shape[1]] for j in range(3 * enc.SEEN_MAX)]
+    with torch.inference_mode():
+        for j in range(len(scans) - lid.shape[1]):
+            w = torch.stack(scans[j:j + lid.shape[1]])[None]
+            assert _close(enc(w, vec[:1]), reference_forward(enc, w, vec[:1]), 1e-5)
     fast.update(batches[0])  # weights move: the cached gates must not be used
     acting_matches()
     enc.load_state_dict(fast.encoder_t.state_dict())  # weights copied in: the same

@@ -217,15 +217,19 @@ class Encoder(nn.Module):
             self._bias = self.lstm.bias_ih_l0 + self.lstm.bias_hh_l0
             self._seen.clear()
             self._seen_weights = wid
+        seen = self._seen
         keys = [lidar[t].numpy().tobytes() for t in range(lidar.shape[0])]
-        new = [t for t, k in enumerate(keys) if k not in self._seen]
+        new = [t for t, k in enumerate(keys) if k not in seen]
         if new:
             gates = F.linear(self.trunk(lidar[new]), self._w_lidar)
             for t, g in zip(new, gates):
-                self._seen[keys[t]] = g
-            while len(self._seen) > self.SEEN_MAX:
-                del self._seen[next(iter(self._seen))]
-        return torch.stack([self._seen[k] for k in keys]) + F.linear(vec, self._w_vec, self._bias)
+                seen[keys[t]] = g
+        rows = [seen[k] for k in keys]
+        for k in keys:  # least recently used first: a scan that stays in the window stays cached
+            seen[k] = seen.pop(k)
+        while len(seen) > self.SEEN_MAX:
+            del seen[next(iter(seen))]
+        return torch.stack(rows) + F.linear(vec, self._w_vec, self._bias)
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
