@@ -63,14 +63,15 @@ def time_updates(agent, batches) -> tuple[float, float]:
     return (time.perf_counter() - t) / len(batches) * 1e3, (time.process_time() - c) / len(batches) * 1e3
 
 
-def time_decisions(agent, win, n: int = 200) -> float:
+def time_decisions(agent, win, n: int = 200) -> tuple[float, float]:
+    """Wall and process CPU ms per decision (batch 1, one thread)."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     scans, rest, H = win[0], win[1:], win[1].shape[0]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for i in range(n):
         agent.act(scans[i:i + H], *rest, explore=False, rng=rng)
-    return (time.perf_counter() - t) / n * 1e3
+    return (time.perf_counter() - t) / n * 1e3, (time.process_time() - c) / n * 1e3
 
 
 def main() -> None:
@@ -94,14 +95,17 @@ def main() -> None:
         for name, (cfg, agent, _, win) in sides.items():  # warm-up
             time_updates(agent, [rb.sample(cfg.batch_size) for _ in range(3)])
             time_decisions(agent, win, 20)
-        times: dict = {name: {"update_ms": [], "update_cpu_ms": [], "decision_ms": []} for name in sides}
+        times: dict = {name: {k: [] for k in ("update_ms", "update_cpu_ms", "decision_ms", "decision_cpu_ms")}
+                       for name in sides}
         for _ in range(args.repeats):
             batches = [rb.sample(128) for _ in range(args.updates)]
             for name, (cfg, agent, _, win) in sides.items():
                 wall, cpu = time_updates(agent, batches)
                 times[name]["update_ms"].append(wall)
                 times[name]["update_cpu_ms"].append(cpu)
-                times[name]["decision_ms"].append(time_decisions(agent, win))
+                wall, cpu = time_decisions(agent, win)
+                times[name]["decision_ms"].append(wall)
+                times[name]["decision_cpu_ms"].append(cpu)
         res["dense_gflops_after_" + algo] = dense_gflops(args.threads)
         res[algo] = {("before" if n == "cranecli_old" else "after"): {k: statistics.median(v) for k, v in t.items()}
                      for n, t in times.items()}

@@ -8,6 +8,7 @@ image (128 x 16, the paper's orientation) and pads the azimuth axis circularly: 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -54,6 +55,14 @@ def _used_pad(length: int, kernel: int, stride: int, front: int) -> int:
     return max(0, (out - 1) * stride + kernel - front - length)
 
 
+@functools.lru_cache(maxsize=64)
+def _wrap_index(length: int, front: int, back: int, device: torch.device) -> torch.Tensor:
+    """Azimuth indices -front .. length + back - 1, wrapped: made once per shape (a decision runs
+    three convs, and two small ops each for the index were a visible part of it)."""
+    with torch.inference_mode(False):  # a normal tensor: training saves it for the backward
+        return torch.arange(-front, length + back, device=device) % length
+
+
 def conv_circular(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
     """conv on x (N, azimuth, rows, C) with 'same' padding, circular in azimuth and zero in rows;
     returns (N, azimuth', rows', C') in the same layout.
@@ -69,8 +78,7 @@ def conv_circular(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
     fa, fr = (ka - 1) // 2, (kr - 1) // 2
     ba, br = _used_pad(A, ka, sa, fa), _used_pad(R, kr, sr, fr)
     if fa or ba:
-        wrap = torch.arange(-fa, A + ba, device=x.device) % A
-        x = x.index_select(1, wrap)
+        x = x.index_select(1, _wrap_index(A, fa, ba, x.device))
     out_r = (R + kr - 1 - kr) // sr + 1
     if br <= fr and (R + 2 * fr - kr) // sr + 1 == out_r:
         pad = fr  # symmetric: any zero column beyond the used ones is never read
