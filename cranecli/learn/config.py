@@ -335,12 +335,15 @@ def _show(value: Any) -> str:
 
 
 def _conv_fits(cfg: TrainConfig) -> bool:
-    """The lidar trunk's convolutions (no padding) leave at least one cell of the scan."""
-    h, w = cfg.env.lidar.columns, cfg.env.lidar.rows
-    for (kh, kw), (sh, sw) in zip(cfg.net.kernels, cfg.net.strides):
-        h, w = (h - kh) // sh + 1, (w - kw) // sw + 1
-        if h < 1 or w < 1:
+    """Each convolution's kernel is no larger than the scan it slides over.
+
+    The trunk pads (circularly in azimuth, zeros in rows), so a layer keeps ceil(n / stride) cells;
+    a kernel wider than its input would only see padding (and a circular pad cannot wrap twice)."""
+    az, rows = cfg.env.lidar.columns, cfg.env.lidar.rows
+    for (ka, kr), (sa, sr) in zip(cfg.net.kernels, cfg.net.strides):
+        if ka > az or kr > rows:
             return False
+        az, rows = (az - 1) // sa + 1, (rows - 1) // sr + 1
     return True
 
 
