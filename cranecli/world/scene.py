@@ -14,8 +14,6 @@ import sys
 from contextlib import contextmanager
 
 import numpy as np
-import pybullet
-from pybullet_utils import bullet_client
 
 from .config import EnvConfig
 from .kinematics import lidar_origin, load_centre
@@ -26,15 +24,16 @@ _IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
 @contextmanager
-def quiet_stdout():
-    """Silence C-level stdout (file descriptor 1) for the duration of the block."""
+def quiet_fd(fd: int):
+    """Silence a C-level file descriptor (1 stdout, 2 stderr) for the duration of the block."""
+    stream = {1: sys.stdout, 2: sys.stderr}.get(fd)
     try:
-        fd = sys.stdout.fileno()
+        if stream is not None:
+            stream.flush()
+        saved = os.dup(fd)
     except (AttributeError, OSError, ValueError):
         yield
         return
-    sys.stdout.flush()
-    saved = os.dup(fd)
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, fd)
@@ -43,6 +42,17 @@ def quiet_stdout():
         os.dup2(saved, fd)
         os.close(saved)
         os.close(devnull)
+
+
+def quiet_stdout():
+    """Silence C-level stdout: pybullet prints a banner on every connect."""
+    return quiet_fd(1)
+
+
+with quiet_fd(2):  # pybullet's import prints its build time on stderr
+    import pybullet
+    from pybullet_utils import bullet_client
+
 LOAD_GROUP = 2
 OBSTACLE_GROUP = 4
 _CUBE_VERTICES = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
