@@ -93,7 +93,7 @@ class TrainConfig:
     actor_preact_penalty: float = 0.0
     grad_clip: float = 10.0
     # Which weights the policy file (and the per-epoch held-out evaluation) holds: "online", the
-    # networks the optimiser steps (what every run before session 5 saved, hence the default when an
+    # networks the optimiser steps (what every run before commit f8cf6b2 saved, hence the default when an
     # old config is read), or "target", their Polyak averages. The profiles take "target": the same
     # training gave 85.7% instead of 71.2% (default, priority) and 89.3% instead of 71.0% (README).
     policy_weights: str = "online"

@@ -9,7 +9,7 @@ critic each have their own trunk.
 
 Actor objective: -sum_k Q1_k(s, x_k) (P-DQN style). With multi-pass critics each speed is pushed by its
 own Q_k, so the speeds of operations not chosen now stay useful for when they are chosen; the
-executed-k objective (-max_k Q_k) left those speeds untrained and the policy stalled (probe: 0.12 vs
+executed-k objective (-max_k Q_k) left those speeds untrained and the policy stalled (simplified task: 0.12 vs
 0.91 held-out success).
 
 Speeds: the actor's tanh output u maps to x = sign(u) (floor + (1 - floor)|u|), the env's speed floor

@@ -35,7 +35,7 @@ def goal_features(achieved: torch.Tensor, goal: torch.Tensor, max_step: torch.Te
     toward the goal (sign), clip((g - a) / (s max steps)) for each scale s, and the Cartesian offset /
     40 m. Scale 25 is coarse, 5 resolves the last steps, 1 (NetConfig.goal_scales) is the speed that
     lands the last step exactly. A relative goal generalises across the site; the absolute one did
-    not learn at all (notes/learning-probe.md).
+    not learn at all (a simplified-task study, README departures).
     """
     g = goal[:, None, :].expand_as(achieved)
     d = g - achieved
@@ -255,7 +255,7 @@ class MultiPassQ(nn.Module):
     """Q_k(s, x_k) for the 3 operations (MP-DQN): pass k sees only x_k, the other speeds zeroed.
 
     The state layer runs once; the 3 passes of the small head run as one batch. A P-DQN critic that
-    sees all three speeds in every Q_k did not learn in the probe (0.06 vs 0.91 success).
+    sees all three speeds in every Q_k did not learn on the simplified task (0.06 vs 0.91 success).
     """
 
     def __init__(self, in_dim: int, hidden: int, n_ops: int = 3):

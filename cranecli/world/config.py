@@ -132,7 +132,7 @@ class EnvConfig:
     max_steps: int = 150
     safety_distance: float = 0.5
     # Hybrid mode: a chosen operation moves at least this fraction of its max step (sign kept),
-    # so a deterministic policy cannot stall on a near-zero speed (notes/learning-probe.md).
+    # so a deterministic policy cannot stall on a near-zero speed (a simplified-task study, README departures).
     speed_floor: float = 0.2
     # Continuous mode: an axis counts as moving (for switches) above this fraction of max step.
     moving_threshold: float = 0.05
