@@ -91,8 +91,8 @@ class TwinCriticNets:
         self.cfg = cfg
         self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(n.goal_scales))
         h = self.encoder.out_dim
-        self.q1, self.q2 = make_q(h, n.hidden), make_q(h, n.hidden)
-        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
+        self.q1, self.q2 = (make_q(h, n.hidden, layer_norm=n.layer_norm) for _ in range(2))
+        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh(), layer_norm=n.layer_norm)
         init_orthogonal(self.encoder)
         init_orthogonal(self.q1, last_gain=1.0)
         init_orthogonal(self.q2, last_gain=1.0)

@@ -40,6 +40,9 @@ class NetConfig:
     # speed that lands the last step) is an option: it cured the priority run's near-goal timeouts
     # but the near and none runs trained worse with it (README, departures).
     goal_scales: tuple[float, ...] = (25.0, 5.0)
+    # LayerNorm before each hidden ReLU of the critic and actor heads (as RLPD and CrossQ use it to
+    # keep TD targets from drifting); the encoder stays as the paper's.
+    layer_norm: bool = False
 
 
 @dataclass(frozen=True)
@@ -252,7 +255,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "actor_preact_penalty": NON_NEGATIVE, "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
     "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
-    "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
+    "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY, "net.layer_norm": ANY,
     "net.lidar_sectors": Range(0, 4096), "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
     "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,

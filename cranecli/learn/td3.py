@@ -34,9 +34,9 @@ from .networks import mlp
 class TwinQ(nn.Module):
     """Q(s, x) from the encoder features h and the action x: one value."""
 
-    def __init__(self, in_dim: int, hidden: int, action_dim: int = 3):
+    def __init__(self, in_dim: int, hidden: int, action_dim: int = 3, layer_norm: bool = False):
         super().__init__()
-        self.net = mlp([in_dim + action_dim, hidden, hidden, 1])
+        self.net = mlp([in_dim + action_dim, hidden, hidden, 1], layer_norm=layer_norm)
 
     def forward(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """h (B, in), x (B, 3) -> (B,)."""
