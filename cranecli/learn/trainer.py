@@ -40,6 +40,7 @@ from .config import TrainConfig
 from .history import History
 from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
+from .teacher import ShieldTeacher
 
 CHECKPOINT_VERSION = 1
 
@@ -58,23 +59,32 @@ class EpisodeResult:
     switches: int
     world_id: int
     task_id: int
+    refused: int = 0  # training actions the teacher refused
 
 
 def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
                 seed: int, explore: bool, random_actions: bool = False, epsilon: float = 0.0,
-                options: dict | None = None) -> EpisodeResult:
-    """Play one episode; return it in replay form with its statistics."""
+                options: dict | None = None, teacher: ShieldTeacher | None = None) -> EpisodeResult:
+    """Play one episode; return it in replay form with its statistics. With a `teacher` an action
+    it refuses is replaced by its choice and kept as the episode's refused action at that step."""
     obs, info = env.reset(seed=seed, options=options)
     history.reset(obs)
     n_lid = history.n_lidar
     lidar, state, ach = [obs["observation"][:n_lid]], [obs["observation"][n_lid:]], [obs["achieved_goal"]]
     actions, colls, costs = [], [], []
+    refused_step, refused_action = [], []
     ret, switches, outcome = 0.0, 0, "timeout"
     while True:
         if random_actions:
             action, stored = agent.random_action(rng)
         else:
             action, stored = agent.act(*history.window(), explore=explore, rng=rng, epsilon=epsilon)
+        if teacher is not None:
+            instead = teacher.check(agent, history.window(), action)
+            if instead is not None:
+                refused_step.append(len(actions))
+                refused_action.append(stored)
+                action, stored = instead, agent.stored(instead)
         obs, r, term, trunc, info = env.step(action)
         history.push(obs)
         lidar.append(obs["observation"][:n_lid])
@@ -89,9 +99,11 @@ def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Gene
             outcome = info["outcome"]
             break
     ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), np.asarray(obs["desired_goal"]),
-                 np.asarray(actions), np.asarray(colls), np.asarray(costs, dtype=np.float32))
+                 np.asarray(actions), np.asarray(colls), np.asarray(costs, dtype=np.float32),
+                 np.asarray(refused_step, dtype=np.int64),
+                 np.asarray(refused_action, dtype=np.float32).reshape(len(refused_step), agent.action_dim))
     return EpisodeResult(ep, ret, outcome == "reached", outcome, len(actions), switches,
-                         info.get("world_id", env.world.world_id), env.task.task_id)
+                         info.get("world_id", env.world.world_id), env.task.task_id, len(refused_step))
 
 
 @dataclass
@@ -141,6 +153,7 @@ class Trainer:
             cfg.n_step,
             reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
             success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)
+        self.teacher = ShieldTeacher(cfg.env, cfg.teacher.margin) if cfg.teacher.enabled else None
         self.state = TrainState()
         self.extra_meta = extra_meta or {}
         self.on_episode = on_episode
@@ -162,7 +175,7 @@ class Trainer:
             row = {"epoch": st.episode // cfg.episodes_per_epoch, "episode": st.episode,
                    "world_id": res.world_id, "task_id": res.task_id, "return": res.ret,
                    "success": res.success, "outcome": res.outcome, "steps": res.steps,
-                   "switches": res.switches, "critic_loss": losses.get("critic_loss", np.nan),
+                   "switches": res.switches, "refused": res.refused, "critic_loss": losses.get("critic_loss", np.nan),
                    "actor_loss": losses.get("actor_loss", np.nan), "epsilon": self.epsilon(),
                    "collect_s": collect_s, "update_s": self.last_update_s if losses else 0.0,
                    "wall_s": st.wall}
@@ -189,7 +202,7 @@ class Trainer:
         seed = int(self.rng.integers(2**31 - 1))
         warm = self.state.episode < self.cfg.warmup_episodes
         return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
-                           random_actions=warm, epsilon=self.epsilon())
+                           random_actions=warm, epsilon=self.epsilon(), teacher=self.teacher)
 
     def _optimise(self) -> dict[str, float]:
         if self.replay.n_transitions < self.cfg.batch_size:
