@@ -189,3 +189,29 @@ def test_learning_curve_rows_split_by_kind():
     flagged = _metric_groups(df.drop(columns="kind").assign(eval=[False, True, False]))
     assert set(flagged) == {"train", "eval"}
     assert set(_metric_groups(df.drop(columns="kind"))) == {"train"}
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def test_path_figure_picks_lifts_where_outcomes_differ_first(tmp_path):
+    from cranecli.evaluation.report import _pick_lifts
+
+    # Tasks 0-4 of repeat 0: all solved except task 3, which only A solves.
+    a = fake_run(tmp_path, "A", [True] * 10, [1.0] * 10)
+    b = fake_run(tmp_path, "B", [True, True, True, False, True] * 2, [1.0] * 10)
+    lifts = _pick_lifts([load_run_eval(a), load_run_eval(b)], 2)
+    assert lifts[0] == (0, 3, 0) and len(lifts) == 2
+
+
+def test_learning_curves_leave_shielded_evaluations_out(tmp_path):
+    from cranecli.evaluation.report import learning_curves, pool_rows
+
+    run = fake_run(tmp_path, "A", [True] * 10, [1.0] * 10)
+    summary = json.loads((run / "eval" / "summary.json").read_text())
+    summary["policy"]["shield_margin"] = 0.5
+    (run / "eval" / "summary.json").write_text(json.dumps(summary))
+    pd.DataFrame({"epoch": [0, 1], "success": [0.0, 1.0]}).to_parquet(run / "metrics.parquet")
+    rows = pool_rows([load_run_eval(run)])
+    why = learning_curves(rows, tmp_path / "lc.png")
+    assert why is not None and "shielded" in why and not (tmp_path / "lc.png").exists()

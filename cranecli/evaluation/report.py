@@ -479,13 +479,17 @@ def check_report_target(out_dir: Path) -> None:
 
 
 def figure_views(rows: Sequence[Row]) -> list[RunEval]:
-    """Per row its first seed's evaluation on the first world set, labelled by the row: what the
-    per-task and path figures draw (they show situations, not statistics)."""
+    """Per row its first seed's evaluation on the first world set, labelled by the row (and, for a
+    pooled row, the seed shown): what the per-task and path figures draw (they show situations,
+    not statistics)."""
     out = []
     for row in rows:
         m = row.members[0]
         first = m.trials[m.trials["world_set"] == m.first_set]
-        out.append(RunEval(m.run_dir, row.label, m.summary, first, m.eval_dir, m.sets))
+        label = row.label
+        if len(row.members) > 1:
+            label += f", seed {(m.config() or {}).get('seed', '?')} shown"
+        out.append(RunEval(m.run_dir, label, m.summary, first, m.eval_dir, m.sets))
     return out
 
 
@@ -568,14 +572,17 @@ def _read_parquet(path: Path) -> pd.DataFrame | None:
         return None
 
 
-def _held_out_name(run_dir: Path) -> str:
-    """What the per-epoch evaluation of a run ran on: `val` (validation) or the set's path name."""
+def _held_out_name(run_dir: Path, evals: pd.DataFrame | None = None) -> str:
+    """What the per-epoch evaluation of a run ran on, in words (`validation worlds, 60 lifts`)."""
     try:
         conf = json.loads((run_dir / "config.json").read_text())
         where = Path(str((conf.get("eval_worlds") or {}).get("path", "")))
+        name = "validation worlds" if where.name == "val" else f"{where.name or '?'} worlds"
     except (OSError, ValueError, AttributeError):
-        return "held-out"
-    return "validation" if where.name == "val" else f"held-out: {where.name or '?'}"
+        name = "held-out worlds"
+    if evals is not None and "eval_trials" in evals and evals["eval_trials"].notna().any():
+        name += f", {int(evals['eval_trials'].median())} lifts"
+    return name
 
 
 def _per_epoch(frames: list[pd.Series]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -585,62 +592,145 @@ def _per_epoch(frames: list[pd.Series]) -> tuple[np.ndarray, np.ndarray, np.ndar
     return df.index.to_numpy(), v.mean(axis=1), v.min(axis=1), v.max(axis=1)
 
 
+def _shielded(m: RunEval) -> bool:
+    return (m.summary.get("policy") or {}).get("shield_margin") is not None
+
+
+def _planner(m: RunEval) -> bool:
+    """A planner evaluated as it is (grid, a user's module:factory): no policy files were read."""
+    return not (m.summary.get("policy") or {}).get("inputs")
+
+
+def _training_record(m: RunEval) -> tuple[pd.Series | None, pd.Series | None, str, tuple[str, str]]:
+    """(training success per epoch, held-out success per epoch, what the held-out set is, the
+    digests of the two files) of one run's training; None where its folder holds no record."""
+    train = held = None
+    where = ""
+    df = _read_parquet(m.run_dir / METRICS_FILE)
+    if df is not None and {"epoch", "success"} <= set(df.columns):
+        groups = _metric_groups(df)
+        g = groups.get("train", next(iter(groups.values())))
+        train = g.groupby("epoch")["success"].mean()
+    ev = _read_parquet(m.run_dir / EVALS_FILE)
+    if ev is not None and {"epoch", "eval_success"} <= set(ev.columns):
+        held = ev.set_index("epoch")["eval_success"]
+        where = _held_out_name(m.run_dir, ev)
+    ident = tuple(sha256_file(m.run_dir / f) if (m.run_dir / f).is_file() else "" for f in
+                  (METRICS_FILE, EVALS_FILE))
+    return train, held, where, ident
+
+
 def learning_curves(rows: Sequence[Row], path: Path) -> str | None:
-    """Fig. 5: per configuration, training success per epoch (thin) and the per-epoch held-out
-    (validation) success (thick), each the mean over its seeds with a min-max band."""
-    fig, axes = _figure(1, 1, (11, 4.8))
-    ax = axes[0, 0]
-    drawn = 0
+    """Fig. 5, two panels: success per epoch on the training episodes (exploring, training worlds)
+    and on the per-epoch held-out evaluation (deterministic policy, the run's evaluation worlds).
+    A row that pools seeds is drawn as the mean over its seeds with a min-max band. A shielded
+    evaluation adds no curve (the shield acts at decision time; the training is the plain run's),
+    and a training that two rows share is drawn once."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    curves: list[dict[str, Any]] = []
+    by_ident: dict[tuple, dict[str, Any]] = {}
+    no_record, shielded, planners = [], [], []
     for i, row in enumerate(rows):
-        colour = f"C{i}"
-        train, held, where = [], [], set()
-        for m in row.members:
-            df = _read_parquet(m.run_dir / METRICS_FILE)
-            if df is not None and {"epoch", "success"} <= set(df.columns):
-                groups = _metric_groups(df)
-                g = groups.get("train", next(iter(groups.values())))
-                train.append(g.groupby("epoch")["success"].mean())
-            ev = _read_parquet(m.run_dir / EVALS_FILE)
-            if ev is not None and {"epoch", "eval_success"} <= set(ev.columns):
-                held.append(ev.set_index("epoch")["eval_success"])
-                where.add(_held_out_name(m.run_dir))
-        n = f" ({len(row.members)} seeds)" if len(row.members) > 1 and "seeds)" not in row.label else ""
-        label = f"{row.label}{_her_label(row.members[0].run_dir)}{n}"
-        for series, style, lw, what in ((train, ":", 1.0, "training episodes"),
-                                        (held, "-", 2.0, ", ".join(sorted(where)))):
+        if all(_shielded(m) for m in row.members):
+            shielded.append(row.label)
+            continue
+        recs = [_training_record(m) for m in row.members]
+        train = [r[0] for r in recs if r[0] is not None]
+        held = [r[1] for r in recs if r[1] is not None]
+        if not train and not held:
+            (planners if all(_planner(m) for m in row.members) else no_record).append(row.label)
+            continue
+        ident = tuple(r[3] for r in recs)
+        if ident in by_ident:  # the same training as an earlier row (another export of it)
+            by_ident[ident]["also"].append(row.label)
+            continue
+        base = _SEED_SUFFIX.sub("", re.sub(r" \(\+\d+ seeds\)$", "", row.label)) \
+            if len(row.members) > 1 else row.label
+        curve = {"colour": f"C{i}", "label": f"{base}{_her_label(row.members[0].run_dir)}",
+                 "n": len(row.members), "train": train, "held": held, "also": [],
+                 "where": sorted({r[2] for r in recs if r[2]})}
+        by_ident[ident] = curve
+        curves.append(curve)
+    if not curves:
+        if shielded and not no_record:  # planners aside
+            return ("every row is a shielded evaluation: the shield acts at decision time, so the "
+                    "training curves are those of the plain runs' report")
+        return f"no run has a readable {METRICS_FILE} or {EVALS_FILE} with per-epoch success"
+    wheres = {w for c in curves for w in c["where"]}
+    one_where = len(wheres) == 1
+    fig, axes = _figure(1, 2, (13, 5.4))
+    train_ax, held_ax = axes[0]
+    handles = []
+    for c in curves:
+        for ax, series in ((train_ax, c["train"]), (held_ax, c["held"])):
             if not series:
                 continue
             x, mean, lo, hi = _per_epoch(series)
-            ax.plot(x, mean, style, color=colour, lw=lw, label=f"{label}: {what}")
+            ax.plot(x, mean, "-o", color=c["colour"], lw=1.8, ms=2.5)
             if len(series) > 1:
-                ax.fill_between(x, lo, hi, color=colour, alpha=0.15 if lw > 1 else 0.07, lw=0)
-            drawn += 1
-    if not drawn:
-        return f"no run has a readable {METRICS_FILE} or {EVALS_FILE} with per-epoch success"
-    ax.set(xlabel="epoch", ylabel="success rate", ylim=(-0.02, 1.02),
-           title="Learning curves: mean over seeds, band = min-max over seeds (paper Fig. 5)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+                ax.fill_between(x, lo, hi, color=c["colour"], alpha=0.18, lw=0)
+        seeds = f"{c['n']} seeds: mean, band = min-max over seeds" if c["n"] > 1 else "1 seed"
+        label = f"{c['label']}, {seeds}"
+        if c["also"]:
+            label += f" (also {', '.join(c['also'])}: the same training)"
+        if not one_where and c["where"]:
+            label += f"; held-out on {' / '.join(c['where'])}"
+        line = Line2D([], [], color=c["colour"], lw=1.8)
+        handles.append(((line, Patch(color=c["colour"], alpha=0.18)) if c["n"] > 1 else line, label))
+    train_ax.set(title="Training episodes (exploration on, training worlds)")
+    held_ax.set(title="Held-out, per epoch: deterministic policy on "
+                + (next(iter(wheres)) if one_where else "each run's evaluation worlds"))
+    for ax in (train_ax, held_ax):
+        ax.set(xlabel="epoch", ylabel="success rate", ylim=(-0.02, 1.02))
+        ax.grid(alpha=0.3)
+    notes = []
+    if shielded:
+        notes.append(f"not drawn, shielded evaluations of a training drawn or reported elsewhere: "
+                     f"{', '.join(shielded)}")
+    if planners:
+        notes.append(f"not drawn, planners that are not trained: {', '.join(planners)}")
+    if no_record:
+        notes.append(f"not drawn, policies whose folder holds no training record: {', '.join(no_record)}")
+    fig.legend([h for h, _ in handles], [lab for _, lab in handles], loc="outside lower center",
+               ncol=1 if len(handles) > 4 else 2, fontsize=8, title="\n".join(notes) or None,
+               title_fontsize=7.5, frameon=False)
+    fig.suptitle("Learning curves (paper Fig. 5): success rate per epoch")
     fig.savefig(path, dpi=110)
     return None
 
 
+def _first_set_note(runs: Sequence[RunEval]) -> str:
+    """For a suite: which of its world sets the per-lift and path figures show."""
+    sets = runs[0].sets if runs else {}
+    if len(sets) <= 1:
+        return ""
+    name = sets.get(runs[0].first_set, ("", {}))[0] or "the first"
+    return f"\nworld set {name}, the first of the {len(sets)} evaluated"
+
+
 def path_length_per_task(runs: Sequence[RunEval], path: Path) -> str | None:
-    """Fig. 6: mean path length of solved trials per task, grouped by environment; bars min-max."""
+    """Fig. 6: mean path length of solved trials per task, grouped by environment; whiskers
+    min-max; a lift a method never solved is a hatched stub in its colour."""
+    from matplotlib.patches import Patch
+
     frames = [r.trials.assign(run=r.label) for r in runs]
     df = pd.concat(frames, ignore_index=True)
     ok = df[df["success"]]
     if ok.empty:
         return "no method solved any trial"
+    repeats = int(df.groupby(["run", "world_id", "task_id"]).size().max())
     worlds = sorted(df["world_id"].unique())
     cols = min(3, len(worlds))
     rows = -(-len(worlds) // cols)
-    fig, axes = _figure(rows, cols, (5.0 * cols, 3.6 * rows))
+    fig, axes = _figure(rows, cols, (5.0 * cols, 3.6 * rows + 0.8))
     width = 0.8 / len(runs)
     for i, wid in enumerate(worlds):
         ax = axes[i // cols, i % cols]
         tasks = sorted(df.loc[df["world_id"] == wid, "task_id"].unique())
         x = np.arange(len(tasks))
+        never = []
         for j, r in enumerate(runs):
             g = ok[(ok["world_id"] == wid) & (ok["run"] == r.label)].groupby("task_id")["path_length"]
             stats = g.agg(["mean", "min", "max"]).reindex(tasks)
@@ -649,18 +739,26 @@ def path_length_per_task(runs: Sequence[RunEval], path: Path) -> str | None:
                              stats["max"].to_numpy(dtype=float) - mean])
             err = np.maximum(np.nan_to_num(err), 0.0)  # a mean of equal values may round past them
             xs = x + (j - (len(runs) - 1) / 2) * width
-            bars = ax.bar(xs, np.nan_to_num(mean), width, yerr=err, capsize=2, label=r.label)
-            unsolved = np.isnan(mean)
-            ax.plot(xs[unsolved], np.zeros(unsolved.sum()), "x", color=bars.patches[0].get_facecolor(),
-                    ms=7, mew=2)
+            ax.bar(xs, np.nan_to_num(mean), width, yerr=err, capsize=2, color=f"C{j}",
+                   error_kw={"lw": 0.8})
+            never.append((xs[np.isnan(mean)], f"C{j}"))
+        stub = 0.07 * ax.get_ylim()[1]  # visible at any scale of the panel
+        for xs, colour in never:
+            ax.bar(xs, np.full(len(xs), stub), width, facecolor="white", edgecolor=colour,
+                   hatch="xxxx", lw=0.8)
         ax.set_xticks(x, [f"T{t + 1}" for t in tasks], fontsize=8)
         ax.set(title=f"ENV{i + 1} (world {wid})", ylabel="path length (m)")
         ax.grid(axis="y", alpha=0.3)
     for k in range(len(worlds), rows * cols):
         axes[k // cols, k % cols].set_visible(False)
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle("Path length per task and environment over solved trials; whiskers span min-max, "
-                 "x = never solved (paper Fig. 6)")
+    handles = [Patch(color=f"C{j}", label=r.label) for j, r in enumerate(runs)]
+    handles.append(Patch(facecolor="white", edgecolor="0.3", hatch="xxxx",
+                         label="not solved (its one trial failed)" if repeats == 1 else
+                         f"never solved (none of its {repeats} repeats reached the goal)"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8,
+               frameon=False)
+    fig.suptitle("Path length per lift (task) and environment, mean over solved repeats; "
+                 "whiskers span min-max (paper Fig. 6)" + _first_set_note(runs))
     fig.savefig(path, dpi=110)
     return None
 
@@ -681,14 +779,24 @@ def _load_worlds(runs: Sequence[RunEval], override: str | Path | None):
 
 
 def _pick_lifts(runs: Sequence[RunEval], n: int) -> list[tuple[int, int, int]]:
-    """Up to n (world, task, repeat) of the first repeat, those every method solved first."""
-    p = paired(runs)
-    p = p[p["repeat"] == p["repeat"].min()]
-    solved = p[[r.label for r in runs]].all(axis=1)
-    order = pd.concat([p[solved], p[~solved]]).drop_duplicates(subset=["world_id", "task_id"])
-    # Spread the picks over worlds: the first lift of each world, then the second, ...
-    order = order.assign(rank=order.groupby("world_id").cumcount()).sort_values(["rank", "world_id"])
-    return [tuple(int(v) for v in row) for row in order[KEY[1:]].head(n).to_numpy()]
+    """Up to n (world, task, repeat) of the first repeat: first lifts where some method reached the
+    goal and another did not, then lifts whose failures differ (collision vs timeout), then the rest
+    (all reached before all failed); within each tier spread over worlds."""
+    drawn = [r for r in runs if r.paths() is not None] or list(runs)
+    out = None
+    for r in drawn:
+        col = r.trials[KEY + ["outcome"]].rename(columns={"outcome": r.label})
+        out = col if out is None else out.merge(col, on=KEY, how="inner")
+    p = out[out["repeat"] == out["repeat"].min()].sort_values(KEY)
+    labels = [r.label for r in drawn]
+    outcomes = p[labels].astype(str)
+    reached = (outcomes == "reached").sum(axis=1)
+    distinct = outcomes.nunique(axis=1)
+    tier = np.where((reached > 0) & (reached < len(labels)), 0,
+                    np.where(distinct > 1, 1, np.where(reached == len(labels), 2, 3)))
+    p = p.assign(tier=tier).drop_duplicates(subset=["world_id", "task_id"])
+    p = p.assign(rank=p.groupby(["tier", "world_id"]).cumcount()).sort_values(["tier", "rank", "world_id"])
+    return [tuple(int(v) for v in row) for row in p[KEY[1:]].head(n).to_numpy()]
 
 
 def _turn(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -744,21 +852,36 @@ def _radial_extent(poly: np.ndarray) -> tuple[float, float]:
     return near, float(np.linalg.norm(poly, axis=1).max())
 
 
+# End of a path by outcome: marker, and what it means in the legend.
+END_MARKERS = {"reached": ("s", "end: reached the goal"),
+               "collision": ("X", "end: collision (clearance < 0.5 m)"),
+               "timeout": ("D", "end: timeout (step limit)")}
+
+
 def lifting_paths(runs: Sequence[RunEval], path: Path, worlds: str | Path | None = None,
                   n_lifts: int = 4) -> str | None:
-    """Figs. 8-9: each method's load path for a few lifts, top view (x-y) and side view (radius-height)."""
-    from matplotlib.patches import Circle, Polygon, Rectangle
+    """Figs. 8-9: each method's load path for a few lifts, top view (x-y) and side view
+    (radius-height), lifts where the methods' outcomes differ first; each view's legend names
+    every line, marker and obstacle drawn in it."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 
     paths = {r.label: r.paths() for r in runs}
     if all(p is None for p in paths.values()):
         return f"no run has {PATHS_FILE}"
     ws, why = _load_worlds(runs, worlds)
     lifts = _pick_lifts(runs, n_lifts)
-    fig, axes = _figure(len(lifts), 2, (12, 4.6 * len(lifts)))
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(18, 5.0 * len(lifts)), constrained_layout=True)
+    axes = np.atleast_2d(fig.subplots(len(lifts), 2, squeeze=False, width_ratios=[1.3, 1]))
     colours = [f"C{i}" for i in range(len(runs))]
+    static_style = dict(facecolor="0.6", alpha=0.6, edgecolor="0.3", lw=0.8)
+    truck_style = dict(facecolor="orange", alpha=0.25, edgecolor="darkorange", lw=0.8)
+    tol = float(runs[0].protocol.get("goal_tolerance", 1.0))
     for row, (wid, tid, rep) in enumerate(lifts):
         top, side = axes[row, 0], axes[row, 1]
-        visited = []
+        visited, lines, ends = [], [], set()
         for colour, r in zip(colours, runs):
             p = paths[r.label]
             if p is None:
@@ -768,40 +891,70 @@ def lifting_paths(runs: Sequence[RunEval], path: Path, worlds: str | Path | None
                 continue
             outcome = r.trials.loc[(r.trials["world_id"] == wid) & (r.trials["task_id"] == tid)
                                    & (r.trials["repeat"] == rep), "outcome"]
-            label = f"{r.label} ({outcome.iloc[0] if len(outcome) else '?'})"
-            top.plot(q["x"], q["y"], "-", color=colour, lw=1.6, label=label)
-            side.plot(q["r"], q["h"], "-", color=colour, lw=1.6, label=label)
+            outcome = str(outcome.iloc[0]) if len(outcome) else "?"
+            top.plot(q["x"], q["y"], "-", color=colour, lw=1.6)
+            side.plot(q["r"], q["h"], "-", color=colour, lw=1.6)
+            lines.append(Line2D([], [], color=colour, lw=1.6, label=f"{r.label}: {outcome}"))
             visited.append(q[["x", "y"]].to_numpy())
             start, end = q.iloc[0], q.iloc[-1]
-            top.plot(start["x"], start["y"], "o", color="k", ms=5)
-            side.plot(start["r"], start["h"], "o", color="k", ms=5)
-            top.plot(end["x"], end["y"], "s", color=colour, ms=4)
+            marker = END_MARKERS.get(outcome, ("o", ""))[0]
+            ends.add(outcome)
+            for ax, (a, b), (ea, eb) in ((top, (start["x"], start["y"]), (end["x"], end["y"])),
+                                         (side, (start["r"], start["h"]), (end["r"], end["h"]))):
+                ax.plot(a, b, "o", color="k", ms=5, zorder=4)
+                ax.plot(ea, eb, marker, color=colour, mec="k", mew=0.6, ms=7, zorder=5)
+        shown_static = shown_truck = False
         if ws is not None:
             world = ws.world(wid)
             task = next(t for t in ws.tasks_of(wid) if t.task_id == tid)
             goal = (task.goal[1] * np.cos(task.goal[0]), task.goal[1] * np.sin(task.goal[0]))
-            tol = float(runs[0].protocol.get("goal_tolerance", 1.0))
-            top.add_patch(Circle(goal, tol, fill=False, color="green", lw=1.5, label=f"goal ({tol:g} m)"))
-            side.plot(task.goal[1], task.goal[2], "*", color="green", ms=12, label="goal")
+            # Drawn over the end markers: a reached path ends inside the goal.
+            top.add_patch(Circle(goal, tol, fill=False, color="green", lw=1.8, zorder=6))
+            side.plot(task.goal[1], task.goal[2], "*", mfc="none", mec="green", mew=1.5, ms=16,
+                      zorder=6)
             xy = np.concatenate(visited) if visited else np.array([goal])
             for poly, height, dyn in _footprints(world):
-                style = dict(facecolor="orange" if dyn else "0.6", alpha=0.25 if dyn else 0.6,
-                             edgecolor="darkorange" if dyn else "0.3", lw=0.8)
+                style = truck_style if dyn else static_style
                 top.add_patch(Polygon(poly, closed=True, **style))
                 if _polygon_distance(poly, xy).min() <= SIDE_VIEW_REACH:  # beside some path
                     near, far = _radial_extent(poly)
                     side.add_patch(Rectangle((near, 0.0), far - near, height, **style))
+                    shown_truck |= dyn
+                    shown_static |= not dyn
         top.plot(0, 0, "k^", ms=8)
+        start_h = Line2D([], [], ls="", marker="o", color="k", ms=5, label="start")
+        end_h = [Line2D([], [], ls="", marker=END_MARKERS[o][0], color="0.85", mec="k", ms=7,
+                        label=END_MARKERS[o][1] + ", in the method's colour")
+                 for o in END_MARKERS if o in ends]
+        top_h = lines + [start_h] + end_h + [Line2D([], [], ls="", marker="^", color="k", ms=8,
+                                                    label="crane mast")]
+        side_h = lines + [start_h] + end_h
+        if ws is not None:
+            top_h += [Line2D([], [], ls="", marker="o", ms=10, mfc="none", mec="green", mew=1.5,
+                             label=f"goal, {tol:g} m tolerance"),
+                      Patch(**static_style, label="static obstacle (building, stack)"),
+                      Patch(**truck_style, label="truck corridor: a truck's footprint over its\n"
+                                                 "whole back-and-forth line")]
+            side_h += [Line2D([], [], ls="", marker="*", mfc="none", mec="green", mew=1.5, ms=12,
+                              label="goal")]
+            if shown_static:
+                side_h.append(Patch(**static_style, label="static obstacle: radial extent x height"))
+            if shown_truck:
+                side_h.append(Patch(**truck_style, label="truck corridor: radial extent x height"))
         top.set(aspect="equal", xlabel="x (m)", ylabel="y (m)",
                 title=f"world {wid}, task T{tid + 1}, repeat {rep}: top view")
         side.set(xlabel="radius r (m)", ylabel="load height h (m)", xlim=(0, None), ylim=(0, None),
-                 title=f"side view (obstacles within {SIDE_VIEW_REACH:g} m of a path)")
+                 title=f"side view (obstacles within {SIDE_VIEW_REACH:g} m of a path, all slew angles)")
         top.autoscale_view()
         side.autoscale_view()
-        for ax in (top, side):
+        for ax, handles in ((top, top_h), (side, side_h)):
             ax.grid(alpha=0.3)
-        top.legend(fontsize=7, loc="best")
+            ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     note = "" if ws is not None else f" (obstacles not drawn: {why})"
-    fig.suptitle("Lifting paths of the methods (paper Figs. 8-9)" + note)
+    missing = [r.label for r in runs if paths[r.label] is None]
+    if missing:
+        note += f"\nno paths recorded (evaluated without paths.parquet): {', '.join(missing)}"
+    fig.suptitle("Lifting paths of the methods (paper Figs. 8-9): lifts where their outcomes "
+                 "differ first" + _first_set_note(runs) + note)
     fig.savefig(path, dpi=100)
     return None
