@@ -55,7 +55,10 @@ def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
                 replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
                                           copy_info_dict=True),
                 action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)),
-                learning_starts=1_000, batch_size=256, buffer_size=200_000, gamma=0.98,
+                # crane train's schedule: 20 updates of 128 after each episode (SB3's default, one
+                # update of 256 per step, costs 5-8x the updates for the same episodes)
+                train_freq=(1, "episode"), gradient_steps=20,
+                learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
                 policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
     t0 = time.perf_counter()
     stop = StopAfterEpisodes(episodes)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import textwrap
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -81,3 +82,30 @@ def test_bad_planners_get_one_sentence(plugin_dir, tiny_set, spec, words):
     res = runner.invoke(app, ["eval", "--planner", spec, "--worlds", str(tiny_set / "test"), "--trials", "2"])
     assert res.exit_code == 1 and words in res.output and "Traceback" not in res.output
     assert not (plugin_dir / "runs").exists()
+
+
+def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_large_one():
+    """examples/hold_planner.py on the committed hybrid reference, a real lift of the test worlds."""
+    from cranecli.learn.policy import load_policy
+    from cranecli.world.env import TowerCraneEnv
+    from examples.hold_planner import HoldPlanner
+
+    run = "runs/reference/hybrid-td3"
+    env = TowerCraneEnv(world_set="data/worlds/test", action_mode="hybrid")
+    try:
+        ops = {}
+        for name, planner in (("plain", load_policy(run)), ("zero", HoldPlanner(run, 0.0)),
+                              ("large", HoldPlanner(run, 1e9))):
+            obs, _ = env.reset(seed=3, options={"world_id": 20, "task_id": 0})
+            planner.reset(env, obs)
+            ops[name] = []
+            for _ in range(12):
+                k, x = planner.act(obs)
+                ops[name].append((int(k), np.asarray(x).round(6).tolist()))
+                obs, _, term, trunc, _ = env.step((k, x))
+                if term or trunc:
+                    break
+        assert ops["zero"] == ops["plain"]
+        assert len({k for k, _ in ops["large"]}) == 1
+    finally:
+        env.close()
