@@ -1,59 +1,99 @@
 #!/usr/bin/env bash
-# Regenerate the committed reference: train every reference run with the default profile from a
-# fresh `crane gen-worlds` (default seed: byte-identical to the committed data/worlds), evaluate each
-# on the full 600-trial protocol, compare, and copy the small artifacts (no checkpoints, no replay)
-# into runs/reference/ and reports/reference/.
-# About 30 min of CPU per run alone on a 2-core machine; two run side by side with --threads 1.
-# Each `crane train` resumes from its last checkpoint if the script is killed and started again.
+# Regenerate the committed reference: three seeds (0, 1, 2) of every compared method with the
+# `default` profile, trained from a fresh `crane gen-worlds` (byte-identical to data/worlds), each
+# evaluated on the paper's 600 trials and on the generalisation suite, plain and behind the lidar
+# shield; then the small artifacts (no checkpoints, no replay) go to runs/reference/NAME-sS and the
+# reports to reports/reference*/.
+#
+# Resumable: every `crane train` resumes from its last checkpoint, and an evaluation whose summary
+# exists is not run again; kill it and start it again at will. Two runs at a time (`--threads 1`),
+# each about 35-50 min of one core of a 2-core machine for the learned methods.
+#   WORK=runs/work/ref bash scripts/reference.sh      # where runs are trained (default below)
+#   METHODS="hybrid-td3 td3" bash scripts/reference.sh  # a subset
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
-WORK=${WORK:-runs/work}
+WORK=${WORK:-runs/work/ref}
 WORLDS=${WORLDS:-$WORK/worlds}
+SEEDS=${SEEDS:-0,1,2}
+METHODS=${METHODS:-hybrid-td3 hybrid-td3-priority td3 dueling-dqn hybrid-td3-her-none}
 [ -f "$WORLDS/train/manifest.json" ] || crane gen-worlds --out "$WORLDS"
 for f in {train,test,val}/{worlds,tasks}.parquet; do
   cmp -s "$WORLDS/$f" "data/worlds/$f" || { echo "fresh $f differs from data/worlds/$f" >&2; exit 1; }
 done
 
-train() {  # name, extra args...
-  local name=$1; shift
-  local run="$WORK/$name" args=(--worlds "$WORLDS/train" --eval-worlds "$WORLDS/val" --threads 1 "$@")
-  if [ -f "$run/checkpoints/last/state.json" ]; then
-    crane train --run "$run" --resume "${args[@]}"
-  else
-    crane train --run "$run" --force "${args[@]}"
-  fi
+args_of() {  # the training options of each method
+  case $1 in
+    hybrid-td3) echo "--algo hybrid-td3 --her near" ;;
+    hybrid-td3-priority) echo "--algo hybrid-td3 --her priority" ;;
+    td3) echo "--algo td3 --her near" ;;
+    dueling-dqn) echo "--algo dueling-dqn --her near" ;;
+    hybrid-td3-her-none) echo "--algo hybrid-td3 --her none" ;;
+    *) echo "unknown method $1" >&2; exit 1 ;;
+  esac
 }
-# Two at a time on two cores.
-train hybrid-td3 --algo hybrid-td3 --her near & train td3 --algo td3 --her near & wait
-train dueling-dqn --algo dueling-dqn --her near & train hybrid-td3-priority --algo hybrid-td3 --her priority & wait
-train hybrid-td3-her-none --algo hybrid-td3 --her none
+seeds=${SEEDS//,/ }
+for name in $METHODS; do
+  # shellcheck disable=SC2046
+  crane train --seeds "$SEEDS" --parallel 2 --resume --run "$WORK/$name" --worlds "$WORLDS/train" \
+    --threads 1 $(args_of "$name")
+done
 
+evaluate() {  # run folder, eval folder name, crane eval options...
+  local run=$1 folder=$2; shift 2
+  [ -f "$run/$folder/summary.json" ] || [ -f "$run/$folder/seed-1/test/summary.json" ] ||
+    crane eval --policy "$run" --workers 2 "$@"
+}
 [ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
-for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn; do
-  crane eval --policy "$WORK/$name" --trials 600
-done
-for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn; do  # beyond the paper: the lidar shield
-  crane eval --policy "$WORK/$name" --trials 600 --shield 0.5
-done
-mkdir -p runs/reference
-for name in hybrid-td3 hybrid-td3-priority hybrid-td3-her-none td3 dueling-dqn grid; do
-  dst="runs/reference/$name"; rm -rf "$dst"; mkdir -p "$dst"
-  for f in config.json policy.safetensors policy.json metrics.parquet evals.parquet; do
-    [ -f "$WORK/$name/$f" ] && cp "$WORK/$name/$f" "$dst/"
-  done
-  for ev in eval eval-shield; do
-    if [ -d "$WORK/$name/$ev" ]; then
-      mkdir -p "$dst/$ev"
-      cp "$WORK/$name/$ev"/{summary.json,trials.parquet,paths.parquet} "$dst/$ev/"
+[ -d "$WORK/grid/suite" ] || crane eval --planner grid --run-name "$WORK/grid" --suite data/suite
+for name in $METHODS; do
+  for s in $seeds; do
+    run="$WORK/$name-s$s"
+    evaluate "$run" eval --trials 600
+    evaluate "$run" suite --suite data/suite
+    if [ "$name" != hybrid-td3-her-none ]; then  # beyond the paper: the lidar shield
+      evaluate "$run" eval-shield --trials 600 --shield 0.5
+      evaluate "$run" suite-shield --suite data/suite --shield 0.5
     fi
   done
 done
-crane compare runs/reference/hybrid-td3 runs/reference/hybrid-td3-priority runs/reference/td3 \
-  runs/reference/dueling-dqn runs/reference/grid --out reports/reference
-crane compare runs/reference/hybrid-td3/eval-shield runs/reference/hybrid-td3-priority/eval-shield \
-  runs/reference/td3/eval-shield runs/reference/dueling-dqn/eval-shield runs/reference/grid --out reports/reference-shield
-crane compare runs/reference/hybrid-td3-priority runs/reference/hybrid-td3 runs/reference/hybrid-td3-her-none \
-  --out reports/reference-her-ablation
-# The committed no-HER run keeps no policy (only its eval): lean repository.
-rm -f runs/reference/hybrid-td3-her-none/policy.safetensors runs/reference/hybrid-td3-her-none/policy.json
+
+# The small artifacts; the no-HER ablation keeps no policy (only its evaluations): a lean repository.
+copy_run() {  # source run folder, destination
+  local src=$1 dst=$2
+  rm -rf "$dst"; mkdir -p "$dst"
+  for f in config.json policy.safetensors policy.json metrics.parquet evals.parquet; do
+    [ -f "$src/$f" ] && cp "$src/$f" "$dst/"
+  done
+  for ev in eval eval-shield; do
+    [ -d "$src/$ev" ] && mkdir -p "$dst/$ev" && cp "$src/$ev"/{summary.json,trials.parquet,paths.parquet} "$dst/$ev/"
+  done
+  for ev in suite suite-shield; do  # paths of the first set only
+    [ -d "$src/$ev" ] || continue
+    for set in "$src/$ev"/*/test; do
+      rel=${set#"$src/"}; mkdir -p "$dst/$rel"; cp "$set"/{summary.json,trials.parquet} "$dst/$rel/"
+    done
+    [ -f "$src/$ev/seed-1/test/paths.parquet" ] && cp "$src/$ev/seed-1/test/paths.parquet" "$dst/$ev/seed-1/test/"
+  done
+}
+mkdir -p runs/reference
+for name in $METHODS; do
+  for s in $seeds; do copy_run "$WORK/$name-s$s" "runs/reference/$name-s$s"; done
+done
+copy_run "$WORK/grid" runs/reference/grid
+for s in $seeds; do rm -f runs/reference/hybrid-td3-her-none-s"$s"/policy.{safetensors,json}; done
+
+ref() {  # the run folders (or, with FOLDER set, their FOLDER evaluations) of each method given
+  for name in "$@"; do for s in $seeds; do echo "runs/reference/$name-s$s${FOLDER:+/$FOLDER}"; done; done
+}
+learned="hybrid-td3 hybrid-td3-priority td3 dueling-dqn"
+# shellcheck disable=SC2046,SC2086
+crane compare $(ref $learned) runs/reference/grid --out reports/reference
+# shellcheck disable=SC2046,SC2086
+crane compare $(FOLDER=suite ref $learned) runs/reference/grid/suite --out reports/reference-suite
+# shellcheck disable=SC2046,SC2086
+crane compare $(FOLDER=eval-shield ref $learned) runs/reference/grid --out reports/reference-shield
+# shellcheck disable=SC2046,SC2086
+crane compare $(FOLDER=suite-shield ref $learned) runs/reference/grid/suite --out reports/reference-suite-shield
+# shellcheck disable=SC2046
+crane compare $(ref hybrid-td3-priority hybrid-td3 hybrid-td3-her-none) --out reports/reference-her-ablation
