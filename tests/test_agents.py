@@ -318,48 +318,7 @@ def test_goal_features_at_each_scale_and_the_one_step_speed():
     # the options are off in every profile; the agent's input width follows the config
     for profile in ("smoke", "default", "paper"):
         cfg = profile_config(profile)
-        assert cfg.net.goal_scales == (25.0, 5.0) and not cfg.her.redraw_reached
-        assert not cfg.epsilon_random_speed and cfg.actor_preact_penalty == 0
+        assert cfg.net.goal_scales == (25.0, 5.0)
         assert make_agent(cfg).inputs.vec_dim == 6 + 12
         cfg = apply_overrides(cfg, ["net.goal_scales=[25,5,1]"])
         assert make_agent(cfg).inputs.vec_dim == 6 + 15
-
-
-def test_hybrid_epsilon_step_draws_its_speeds_uniformly():
-    """P-DQN's random action: with epsilon_random_speed an epsilon step's speeds span the range
-    (floor to full, both signs); without it they stay the actor's plus its small Gaussian noise."""
-    def explored(flag):
-        agent = new_agent("hybrid-td3", epsilon_random_speed=flag, explore_noise=0.0)
-        env = make_toy_env(agent.action_mode, max_steps=MAX_STEPS)
-        hist = history_for(agent)
-        obs, _ = env.reset(seed=2)
-        hist.reset(obs)
-        rng = np.random.default_rng(0)
-        xs = np.array([agent.act(*hist.window(), explore=True, rng=rng, epsilon=1.0)[1][1:] for _ in range(300)])
-        greedy = agent.act(*hist.window(), explore=False, rng=rng)[1][1:]
-        env.close()
-        return xs, greedy
-
-    xs, greedy = explored(True)
-    floor = new_agent("hybrid-td3").floor
-    assert np.all(np.abs(xs) >= floor - 1e-6) and xs.min() < -0.9 and xs.max() > 0.9
-    assert np.all(np.abs(xs.mean(axis=0)) < 0.15)
-    xs, greedy = explored(False)
-    np.testing.assert_allclose(xs, np.tile(greedy, (len(xs), 1)), atol=1e-6)
-
-
-@pytest.mark.parametrize("name", ["hybrid-td3", "td3"])
-def test_preact_penalty_pulls_a_saturated_actor_out_of_saturation(name):
-    """A saturated tanh passes no gradient from the critic; the penalty still moves it back."""
-    def preact_after(penalty):
-        agent = new_agent(name, actor_preact_penalty=penalty, policy_delay=1, lr=1e-2)
-        with torch.no_grad():
-            agent.actor[-2].bias.fill_(8.0)  # the last Linear: every speed at tanh(8) ~ 1
-        batch = fixed_batch(agent)
-        for _ in range(30):
-            agent.update(batch)
-        lid, vec = agent.inputs.batch(batch, "obs_")
-        with torch.no_grad():
-            return agent.actor[:-1](agent.encoder(lid, vec)).abs().mean().item()
-
-    assert preact_after(1e-2) < preact_after(0.0) - 2.0

@@ -31,6 +31,7 @@ from cranecli.world.storage import MANIFEST_FILE, load_set, write_set
 
 runner = CliRunner()
 LOCK_NAME = ".crane.lock"
+REPO = Path(__file__).resolve().parents[1]
 
 
 # --------------------------------------------------------------------------- fixtures
@@ -416,12 +417,64 @@ READ_CASES = [
          "config.json", setup=lambda ws: (ws / "run" / "config.json").write_text("garbage")),
     Case("config-partial-on-resume", TRAIN + ["--run", "{ws}/run", "--resume", "--eval-worlds", "{ws}/w/val"],
          "config.json", setup=lambda ws: (ws / "run" / "config.json").write_text('{"seed": 0}')),
+    # options crane no longer has: refused by name unless off
+    Case("policy-retired-option", EV0 + ["{ws}/w/test"], "her.redraw_reached",
+         setup=_policy_json(lambda d: d["config"]["her"].__setitem__("redraw_reached", True))),
+    Case("config-retired-option", EV0 + ["{ws}/w/test"], "env.reward.proximity_penalty",
+         setup=lambda ws: edit_json(ws / "run" / "config.json", lambda d: d["config"]["env"]["reward"]
+                                    .__setitem__("proximity_penalty", 0.3))),
+    Case("state-retired-option", TRAIN + ["--run", "{ws}/run", "--resume"], "epsilon_random_speed",
+         setup=_state_json(lambda d: d["config"].__setitem__("epsilon_random_speed", True))),
+    Case("set-retired-option", SET_ARGS + ["actor_preact_penalty=0.001"], "actor_preact_penalty"),
 ]
 
 
 @pytest.mark.parametrize("case", case_params(READ_CASES))
 def test_every_read_verifies_what_it_reads(ws, case):
     check(ws, case)
+
+
+RETIRED_OFF = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0, "her": {"redraw_reached": False},
+               "env": {"reward": {"proximity_penalty": 0.0, "proximity_distance": 2.0}}}
+
+
+def _merge(into: dict, extra: dict) -> None:
+    for k, v in extra.items():
+        _merge(into[k], v) if isinstance(v, dict) else into.__setitem__(k, v)
+
+
+def test_a_policy_saved_with_retired_options_off_still_evaluates(ws):
+    """Runs saved before an option was removed hold it at its off value: they evaluate as before."""
+    for name in ("policy.json", "config.json"):
+        edit_json(ws / "run" / name, lambda d: _merge(d["config"], RETIRED_OFF))
+    res = run_case(ws, EV0 + ["{ws}/w/test"])
+    assert res.exit_code == 0 and res.exception is None, res.output
+
+
+def _committed_runs_with_retired_options() -> list[Path]:
+    """The committed run folders whose config.json trained with a removed option switched on."""
+    from cranecli.learn.config import TrainConfig
+    from cranecli.world.config import RetiredSetting, without_retired
+
+    found = []
+    for path in sorted((REPO / "runs").rglob("config.json")):
+        try:
+            without_retired(TrainConfig, json.loads(path.read_text())["config"])
+        except RetiredSetting:
+            found.append(path.parent)
+    return found
+
+
+@pytest.mark.parametrize("run", [pytest.param(r, id=r.name) for r in _committed_runs_with_retired_options()])
+def test_committed_runs_with_a_removed_option_are_refused_by_its_name(run, tmp_path):
+    """Each is refused in one sentence naming the option; a copy is evaluated, never the original."""
+    copy = tmp_path / run.name
+    shutil.copytree(run, copy)
+    before = snapshot(copy)
+    res = runner.invoke(app, ["eval", "--policy", str(copy), "--trials", "1", "--workers", "1",
+                              "--worlds", str(REPO / "data" / "worlds" / "test")])
+    found = problems(before, snapshot(copy), res, 1, "an option crane no longer has")
+    assert not found, "; ".join(found) + "\n" + res.output
 
 
 # --------------------------------------------------------------------------- 4. limits

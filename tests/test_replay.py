@@ -13,9 +13,9 @@ from cranecli.world.reward import is_success, reward
 RCFG, CRANE = RewardConfig(), CraneConfig()
 
 
-def make_replay(strategy="future", cap=10_000, n_step=1, history=3, ratio=0.8, seed=0, redraw=False):
+def make_replay(strategy="future", cap=10_000, n_step=1, history=3, ratio=0.8, seed=0):
     return EpisodeReplay(cap, n_lidar=8, state_dim=6, action_dim=4, history=history,
-                         her=HERConfig(strategy=strategy, ratio=ratio, redraw_reached=redraw),
+                         her=HERConfig(strategy=strategy, ratio=ratio),
                          gamma=0.9, n_step=n_step,
                          reward_fn=lambda a, g, p, c, cost: reward(a, g, p, c, cost, RCFG, CRANE),
                          success_fn=lambda a, g: is_success(a, g, RCFG), seed=seed)
@@ -94,32 +94,6 @@ def test_relabelled_success_is_terminal_and_earns_the_bonus():
     assert first.any()
     np.testing.assert_allclose(b["reward"][first], RCFG.goal_bonus)
     np.testing.assert_allclose(b["discount"][first], 0.0)
-
-
-def test_redraw_never_relabels_with_a_goal_the_load_already_meets():
-    """0.3 m per step: most goals 1-3 steps ahead lie within the 1 m tolerance of the sampled step."""
-    def met_share(rb):
-        b = rb.sample(4000)
-        now = b["obs_achieved"][:, -1]
-        met = is_success(now, b["goal"], RCFG)
-        return met[b["relabelled"]].mean(), b["relabelled"].mean()
-
-    plain, redrawn = make_replay("near", ratio=1.0), make_replay("near", ratio=1.0, redraw=True)
-    for rb in (plain, redrawn):
-        rb.add(straight_episode(T=60, step=(0.0, 0.3, 0.0), goal=(1.0, 80.0, 0.0)))
-    met_plain, _ = met_share(plain)
-    met_redrawn, relabelled = met_share(redrawn)
-    assert met_plain > 0.1  # what the redraw removes: 3 of every 15 near goals are met already
-    assert met_redrawn == 0.0
-    assert relabelled > 0.9  # redrawn, not dropped: most samples still get a hindsight goal
-
-
-def test_redraw_keeps_the_original_goal_when_every_hindsight_goal_is_met():
-    rb = make_replay("priority", ratio=1.0, redraw=True)
-    rb.add(straight_episode(T=30, step=(0.0, 0.01, 0.0), goal=(1.0, 80.0, 0.0)))  # dithers in place
-    b = rb.sample(500)
-    assert not b["relabelled"].any()
-    np.testing.assert_allclose(b["goal"], np.tile([1.0, 80.0, 0.0], (500, 1)))
 
 
 def test_n_step_return_sums_discounted_rewards_and_bootstraps_after_n():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
@@ -30,14 +29,10 @@ def test_goal_and_collision_conditions():
 
 
 def test_shaping_cost_terms():
-    cfg = replace(CFG, proximity_penalty=0.1)
-    c = shaping_cost(energy=2.0, switched=True, reversed_=False, stalled=False, cfg=cfg, clearance=1.5)
-    want = 0.01 * 2.0 + 0.05 + 0.2 + 0.1 * 0.5
-    assert math.isclose(float(c), want)
-    far = shaping_cost(2.0, False, True, True, cfg, clearance=5.0)
-    assert math.isclose(float(far), 0.01 * 2.0 + 0.05 + 0.3 + 0.1)
-    paper = shaping_cost(2.0, False, False, False, CFG, clearance=0.6)  # the paper's reward: no proximity term
-    assert math.isclose(float(paper), 0.01 * 2.0 + 0.05)
+    c = shaping_cost(energy=2.0, switched=True, reversed_=False, stalled=False, cfg=CFG)
+    assert math.isclose(float(c), 0.01 * 2.0 + 0.05 + 0.2)
+    other = shaping_cost(2.0, False, True, True, CFG)
+    assert math.isclose(float(other), 0.01 * 2.0 + 0.05 + 0.3 + 0.1)
 
 
 def test_reward_is_vectorised():

@@ -172,6 +172,10 @@ def test_pooling_groups_by_config_minus_seed(tmp_path):
     rows = pool_rows([load_run_eval(r) for r in (a, b, c, d)])
     assert [len(r.members) for r in rows] == [2, 1, 1]
     assert rows[0].label == "a" and rows[0].seeds == [0, 1]
+    old = write_eval(tmp_path, "a-s4", t, seed=4, config={"her": {"strategy": "near", "redraw_reached": False}})
+    assert len(pool_rows([load_run_eval(a), load_run_eval(old)])) == 1  # a removed option, off
+    on = write_eval(tmp_path, "a-s5", t, seed=5, config={"her": {"strategy": "near", "redraw_reached": True}})
+    assert len(pool_rows([load_run_eval(a), load_run_eval(on)])) == 2
     twice = write_eval(tmp_path, "again", t, seed=0)
     with pytest.raises(CraneError, match="same seed"):
         pool_rows([load_run_eval(a), load_run_eval(twice)])

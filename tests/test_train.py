@@ -136,10 +136,10 @@ def test_saved_policy_reproduces_actions(tiny_set, tmp_path):
 
 def test_set_overrides_reach_the_run_config(tiny_set, tmp_path):
     run = tmp_path / "set"
-    res = smoke(tiny_set, run, "--set", "env.reward.proximity_penalty=0.3", "--set", "her.near_window=5")
+    res = smoke(tiny_set, run, "--set", "env.reward.stall_penalty=0.3", "--set", "her.near_window=5")
     assert res.exit_code == 0, res.output
     cfg = json.loads((run / "config.json").read_text())["config"]
-    assert cfg["env"]["reward"]["proximity_penalty"] == 0.3 and cfg["her"]["near_window"] == 5
+    assert cfg["env"]["reward"]["stall_penalty"] == 0.3 and cfg["her"]["near_window"] == 5
     res = smoke(tiny_set, run, "--resume", "--set", "epochs=9")
     assert res.exit_code != 0 and "--set cannot change a run on --resume" in res.output
 

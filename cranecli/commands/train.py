@@ -125,7 +125,7 @@ def train(
     force: bool = typer.Option(False, help="Start over in a --run folder that already holds a run."),
     set_: Optional[list[str]] = typer.Option(
         None, "--set", help="Any config setting as KEY=VALUE, dotted, repeatable (e.g. "
-        "--set env.reward.proximity_penalty=0.3 --set net.history=4); see a run's config.json for the keys."),
+        "--set env.reward.stall_penalty=0.2 --set net.history=4); see a run's config.json for the keys."),
 ) -> None:
     """Train a lifting path planner; writes config.json, metrics, checkpoints and policy.safetensors."""
     import torch

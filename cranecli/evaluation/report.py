@@ -285,10 +285,22 @@ def pool_key(r: RunEval) -> str:
     conf = r.config()
     if conf is None:
         return json.dumps(["run", r.label])
-    stripped = {k: v for k, v in conf.items() if k not in POOLED_FIELDS}
+    stripped = {k: v for k, v in _as_read_now(conf).items() if k not in POOLED_FIELDS}
     shield = (r.summary.get("policy") or {}).get("shield_margin")
     return json.dumps(["config", stripped, r.train_worlds(), r.method, shield,
                        r.eval_dir.name if r.eval_dir else "eval"], sort_keys=True, default=str)
+
+
+def _as_read_now(conf: dict[str, Any]) -> dict[str, Any]:
+    """A config without the removed options it holds at their off values: a run saved before an
+    option was removed pools with one saved after."""
+    from ..learn.config import TrainConfig
+    from ..world.config import RetiredSetting, without_retired
+
+    try:
+        return without_retired(TrainConfig, conf)
+    except RetiredSetting:  # trained with the option on: a configuration of its own
+        return conf
 
 
 _SEED_SUFFIX = re.compile(r"-(s|seed)\d+(?=$|/)")

@@ -84,13 +84,20 @@ def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None)
     `shield_margin`: put the lidar shield (world/safety.py) in front of it, keeping this many
     metres beyond the safety distance."""
     run_dir = Path(run_dir)
-    if not run_dir.is_dir() or not (run_dir / POLICY_FILE).is_file():
-        raise CraneError(f"no policy at {run_dir}: run `crane train --run {run_dir}` first")
     try:  # import_module honours sys.modules, so a test (or plugin) may stand in for the learner
         policy_files = importlib.import_module("cranecli.learn.policy")
     except ImportError as e:
+        policy_files = None
+        missing_learner = e
+    # A run trained with an option crane no longer has is refused by that option's name, whether
+    # or not its policy file was kept.
+    getattr(policy_files, "check_run_options", lambda _: None)(run_dir)
+    if not run_dir.is_dir() or not (run_dir / POLICY_FILE).is_file():
+        raise CraneError(f"no policy at {run_dir}: run `crane train --run {run_dir}` first")
+    if policy_files is None:
         raise CraneError(f"cannot load the policy at {run_dir}: this crane has no learner "
-                         f"(cranecli.learn.policy: {e}); reinstall crane with `pip install -e .`") from None
+                         f"(cranecli.learn.policy: {missing_learner}); reinstall crane with "
+                         "`pip install -e .`")
     file_error = getattr(policy_files, "PolicyFileError", CraneError)
     try:
         if shield_margin is None:  # the plain call: a stand-in learner need not know the shield

@@ -105,16 +105,6 @@ class TwinCriticNets:
         self.critic_opt = adam(self.critic_params, cfg.lr)
         self.actor_opt = adam(self.actor.parameters(), cfg.lr)
 
-    def actor_out(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The actor's tanh output and the mean over the batch of its squared pre-tanh activations.
-
-        The second term, weighted by TrainConfig.actor_preact_penalty in the actor loss, keeps the
-        tanh out of saturation: a saturated output gets no gradient, and the hybrid actor's hoist
-        speed sat at exactly +-1 (bang-bang), so the last partial step to the goal was out of reach.
-        """
-        pre = self.actor[:-1](h)
-        return torch.tanh(pre), pre.pow(2).sum(dim=-1).mean()
-
     def critic_step(self, loss: torch.Tensor) -> None:
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()

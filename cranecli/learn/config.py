@@ -11,9 +11,9 @@ import json
 import math
 import os
 from dataclasses import dataclass, field, fields, is_dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
-from ..world.config import EnvConfig, from_dict, to_dict
+from ..world.config import EnvConfig, RetiredSetting, from_dict, to_dict
 
 ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
 HER_STRATEGIES = ("none", "near", "priority", "future")
@@ -54,11 +54,9 @@ class HERConfig:
     near_prob_early: float = 0.7
     near_prob_late: float = 0.3
     switch_epoch: int = 10  # the paper: after 10 epochs, prefer farther goals
-    # Beyond the paper: a hindsight goal the load already meets at the sampled step (within the goal
-    # tolerance) is redrawn, up to REDRAW_TRIES times, else the original goal is kept. Such a state
-    # never occurs (the episode would have ended) and teaching "every action reaches the goal" there
-    # blurred the critic near the goal. Off in every profile: it trained far worse (README, departures).
-    redraw_reached: bool = False
+    # Redrawing hindsight goals the load already meets trained far worse and is gone
+    # (docs/experiments.md; world/config.py's without_retired reads old configs).
+    RETIRED: ClassVar[dict[str, Any]] = {"redraw_reached": False}
 
 
 @dataclass(frozen=True)
@@ -103,11 +101,6 @@ class TrainConfig:
     epsilon_start: float = 0.3
     epsilon_end: float = 0.05
     epsilon_decay_episodes: int = 300
-    # Options beyond the paper, off in every profile (both trained worse, README, departures): an
-    # epsilon step of the hybrid agent also draws its speeds uniformly (P-DQN's random action), and
-    # the TD3 actors' loss adds this weight times the squared pre-tanh activation.
-    epsilon_random_speed: bool = False
-    actor_preact_penalty: float = 0.0
     grad_clip: float = 10.0
     # Which weights the policy file (and the per-epoch held-out evaluation) holds: "online", the
     # networks the optimiser steps (what every run before commit f8cf6b2 saved, hence the default when an
@@ -119,6 +112,9 @@ class TrainConfig:
     # 95% margin of +-0.09 at 60 lifts against +-0.13 at 30; the 60 cost 8.8 s per epoch (README).
     eval_tasks: int = 60
     torch_threads: int = 2
+    # Uniform speeds on epsilon steps and a penalty on the actor's pre-tanh activation both trained
+    # worse and are gone (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0}
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
@@ -174,7 +170,7 @@ def _sync_max_steps(cfg: TrainConfig) -> TrainConfig:
 
 
 def apply_overrides(cfg: TrainConfig, items: list[str] | tuple[str, ...]) -> TrainConfig:
-    """`cfg` with dotted `key=value` settings applied (e.g. `env.reward.proximity_penalty=0.3`).
+    """`cfg` with dotted `key=value` settings applied (e.g. `env.reward.stall_penalty=0.2`).
 
     Every number of a run lives in the config, so every one can be set for an ablation without a new
     flag; the value is parsed as JSON when it can be (numbers, booleans, lists) and coerced to the
@@ -191,6 +187,8 @@ def apply_overrides(cfg: TrainConfig, items: list[str] | tuple[str, ...]) -> Tra
 def _set_path(obj: Any, path: list[str], raw: str, full: str) -> Any:
     names = [f.name for f in fields(obj)]
     head = path[0]
+    if head in getattr(obj, "RETIRED", {}):
+        raise ValueError(f"setting {full!r} was removed after it measured worse (docs/experiments.md)")
     if head not in names:
         raise ValueError(f"unknown setting {full!r}: {type(obj).__name__} has {', '.join(names)}")
     current = getattr(obj, head)
@@ -266,15 +264,14 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
-    "epsilon_decay_episodes": Range(0, MAX_EPISODES), "epsilon_random_speed": ANY,
-    "actor_preact_penalty": NON_NEGATIVE, "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
+    "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
     "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY, "net.layer_norm": ANY,
     "net.lidar_sectors": Range(0, 4096), "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
     "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,
-    "her.redraw_reached": ANY, "teacher.enabled": ANY, "teacher.margin": Range(0, 100),
+    "teacher.enabled": ANY, "teacher.margin": Range(0, 100),
     "env.crane.slew_range": Range(-2 * math.pi, 2 * math.pi), "env.crane.trolley_range": Range(0, 1000),
     "env.crane.hoist_range": Range(0, 1000), "env.crane.max_step": Range(0, 100, lo_open=True),
     "env.crane.discrete_step": Range(0, 100, lo_open=True),
@@ -286,7 +283,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "env.lidar.ray_threads": Range(1, 256), "env.lidar.cull": ANY, "env.lidar.frame": ("world", "jib"),
     **{f"env.reward.{name}": NON_NEGATIVE for name in (
         "goal_bonus", "collision_penalty", "progress_weight", "energy_weight", "time_cost",
-        "switch_penalty", "reverse_penalty", "stall_penalty", "proximity_penalty", "proximity_distance")},
+        "switch_penalty", "reverse_penalty", "stall_penalty")},
     "env.reward.goal_tolerance": Range(0, 1000, lo_open=True),
     "env.max_steps": Range(1, 100_000), "env.safety_distance": Range(0, 100), "env.speed_floor": UNIT,
     "env.moving_threshold": UNIT, "env.clearance_horizon": Range(0, 1000, lo_open=True),
@@ -413,11 +410,14 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 
 
 def load_config(data: Any, where: str) -> TrainConfig:
-    """A saved config (config.json, policy.json, state.json) rebuilt and validated, or ValueError."""
+    """A saved config (config.json, policy.json, state.json) rebuilt and validated, or ValueError;
+    RetiredSetting (a CraneError: one sentence for the user) for an option crane no longer has."""
     if not isinstance(data, dict):
         raise ValueError(f"{where} holds no config object")
     try:
         cfg = TrainConfig.from_dict(data)
+    except RetiredSetting as e:
+        raise e.at(where) from None
     except (TypeError, ValueError, AttributeError, KeyError) as e:
         raise ValueError(f"{where} holds a config this crane cannot read ({e})") from None
     try:

@@ -15,11 +15,7 @@ executed-k objective (-max_k Q_k) left those speeds untrained and the policy sta
 Speeds: the actor's tanh output u maps to x = sign(u) (floor + (1 - floor)|u|), the env's speed floor
 made differentiable, so no deterministic action can stall on a near-zero speed.
 
-Exploration: Gaussian noise (0.1) on u, epsilon-greedy over k (epsilon schedule in TrainConfig). Two
-options, off in every profile (both trained worse here, README): `epsilon_random_speed` makes an
-epsilon step draw its speeds uniformly too, as P-DQN's random action does (with the actor's speeds at
-+-1 the critic never sees a partial step land); `actor_preact_penalty` adds its weight times the
-squared pre-tanh activation to the actor loss (common.TwinCriticNets.actor_out).
+Exploration: Gaussian noise (0.1) on u, epsilon-greedy over k (epsilon schedule in TrainConfig).
 Critic target: r^(n) + gamma^n max_k min(Q1'_k, Q2'_k)(s', x'), with target policy smoothing on u'.
 Stored action: [k, x_0, x_1, x_2] (the executed speeds after the map).
 """
@@ -70,9 +66,6 @@ class HybridTD3:
         k = int(self.q1(h, x).argmax(dim=1).item())
         if explore and rng.random() < epsilon:
             k = int(rng.integers(3))
-            if self.cfg.epsilon_random_speed:  # P-DQN's random action: k and its speeds
-                x = self.speed_map(torch.as_tensor(rng.uniform(-1, 1, (1, 3)), dtype=torch.float32,
-                                                   device=self.device))
         xs = x[0].cpu().numpy().astype(np.float32)
         return (k, xs), np.array([k, *xs], dtype=np.float32)
 
@@ -131,9 +124,8 @@ class HybridTD3:
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
             hd = h.detach()
-            u, saturation = self.nets.actor_out(hd)
-            xa = self.speed_map(u)
-            actor_loss = -self.q1(hd, xa).sum(dim=1).mean() + cfg.actor_preact_penalty * saturation
+            xa = self.speed_map(self.actor(hd))
+            actor_loss = -self.q1(hd, xa).sum(dim=1).mean()
             self.nets.actor_step(actor_loss)
             out["actor_loss"] = float(actor_loss.item())
             self.nets.update_targets()

@@ -16,6 +16,7 @@ from safetensors.torch import load_file, save_file
 
 from .. import __version__
 from ..artifacts import atomic_path, write_json
+from ..world.config import RetiredSetting, without_retired
 from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import ALGOS, POLICY_WEIGHTS, TrainConfig, load_config
@@ -55,6 +56,21 @@ def save_policy(agent, directory: str | Path, extra: dict[str, Any] | None = Non
                                             "package_version": __version__, "config": agent.cfg.to_dict(),
                                             "weights": weights, **(extra or {})})
     return directory / "policy.safetensors"
+
+
+def check_run_options(run_dir: str | Path) -> None:
+    """RetiredSetting (one sentence) when the run folder's config.json trained with an option crane
+    no longer has; any other trouble with config.json is left to the policy file's own checks."""
+    path = Path(run_dir) / "config.json"
+    try:
+        data = json.loads(path.read_text())["config"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return
+    if isinstance(data, dict):
+        try:
+            without_retired(TrainConfig, data)
+        except RetiredSetting as e:
+            raise e.at(str(path)) from None
 
 
 def load_agent(directory: str | Path, device: str = "cpu"):

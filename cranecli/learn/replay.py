@@ -13,8 +13,6 @@ and recomputes the goal-dependent part with one batched `compute_reward`. Strate
   near      a position within `near_window` steps after the sampled one;
   priority  the paper's: near with probability p, else a farther position; p = 0.7 for the first
             `switch_epoch` epochs, then 0.3.
-With `redraw_reached` a hindsight goal that the load already meets at the sampled step is drawn
-again (such a state never occurs: the episode would have ended there).
 Timeouts are not terminal: a return that reaches the end of an episode without a collision or a
 success bootstraps from the last observation.
 
@@ -34,7 +32,6 @@ import numpy as np
 
 from .config import HERConfig
 
-REDRAW_TRIES = 4  # HERConfig.redraw_reached: draws per sample before the original goal is kept
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 SuccessFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -176,20 +173,6 @@ class EpisodeReplay:
         pick_near = (rng.random(t.shape) < self._near_prob()) | ~has_far
         return np.where(pick_near, near, far)
 
-    def _redraw_reached(self, start: np.ndarray, t: np.ndarray, T: np.ndarray,
-                        g_idx: np.ndarray) -> np.ndarray:
-        """Redraw (in place) hindsight goals the load already meets at step t; False where every try
-        did (keep the original goal there). A goal met before the step is a state no episode holds."""
-        now = self.achieved[(start + t) % self.cap]
-        met = self.success_fn(now, self.achieved[(start + g_idx) % self.cap])
-        for _ in range(REDRAW_TRIES):
-            if not met.any():
-                break
-            i = np.flatnonzero(met)
-            g_idx[i] = self._relabel_offsets(t[i], T[i])
-            met[i] = self.success_fn(now[i], self.achieved[(start[i] + g_idx[i]) % self.cap])
-        return ~met
-
     def sample(self, batch: int) -> dict[str, np.ndarray]:
         """A minibatch of n-step transitions with histories and (partly) relabelled goals."""
         if self.n_transitions == 0:
@@ -212,8 +195,6 @@ class EpisodeReplay:
         if self.her.strategy != "none":
             relabel = rng.random(batch) < self.her.ratio
             g_idx = self._relabel_offsets(t, T)
-            if self.her.redraw_reached:
-                relabel &= self._redraw_reached(start, t, T, g_idx)
             goal[relabel] = self.achieved[(start + g_idx)[relabel] % self.cap]
 
         # n-step returns under the (possibly new) goal.

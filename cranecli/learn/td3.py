@@ -123,8 +123,7 @@ class TD3:
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
             hd = h.detach()
-            u, saturation = self.nets.actor_out(hd)
-            actor_loss = -self.q1(hd, u).mean() + cfg.actor_preact_penalty * saturation
+            actor_loss = -self.q1(hd, self.actor(hd)).mean()
             self.nets.actor_step(actor_loss)
             out["actor_loss"] = float(actor_loss.item())
             self.update_targets()

@@ -7,9 +7,12 @@ can echo them into its artifacts and an ablation can change them without touchin
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
-from typing import Any
+from typing import Any, ClassVar
+
+from ..errors import CraneError
 
 
 @dataclass(frozen=True)
@@ -117,11 +120,9 @@ class RewardConfig:
     switch_penalty: float = 0.2
     reverse_penalty: float = 0.3
     stall_penalty: float = 0.1
-    # Beyond the paper: a cost per metre of clearance below proximity_distance, so the planner feels
-    # an obstacle before the 0.5 m safety stop ends the episode (0 = the paper's reward).
-    proximity_penalty: float = 0.0
-    proximity_distance: float = 2.0
     goal_tolerance: float = 1.0  # metres, Cartesian distance of the load to the goal
+    # A cost per metre of clearance below a distance trained worse and is gone (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"proximity_penalty": 0.0, "proximity_distance": 2.0}
 
 
 @dataclass(frozen=True)
@@ -156,8 +157,49 @@ def _tuplify(value: Any) -> Any:
     return tuple(_tuplify(v) for v in value) if isinstance(value, (list, tuple)) else value
 
 
+class RetiredSetting(CraneError):
+    """A saved config sets an option crane no longer has to something other than its 'off' value."""
+
+    def __init__(self, name: str, value: Any, off: Any, where: str = ""):
+        self.name, self.value, self.off = name, value, off
+        super().__init__(f"{where or 'the config'} sets {name}={json.dumps(value)}, an option crane no longer has (removed "
+                         f"after it measured worse, see docs/experiments.md; only its off value "
+                         f"{json.dumps(off)} still loads)")
+
+    def at(self, where: str) -> "RetiredSetting":
+        return RetiredSetting(self.name, self.value, self.off, where)
+
+
+# A config dataclass may list, in a class attribute RETIRED, settings it had and lost, each with
+# its off value: a saved config holding that value loads as if the key were absent (every old run
+# folder that never used the option), any other value raises RetiredSetting, never a silently
+# different run.
+
+
+def without_retired(cls: type, data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """`data` (to_dict form of `cls`) without its retired settings at their off values; RetiredSetting
+    (naming the dotted setting) for one at another value."""
+    retired: dict[str, Any] = getattr(cls, "RETIRED", {})
+    groups = {f.name: f.default_factory for f in fields(cls) if callable(f.default_factory)}
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in retired:
+            if value != retired[key]:
+                raise RetiredSetting(prefix + key, value, retired[key])
+        elif key in groups and isinstance(value, dict) and is_dataclass(groups[key]):
+            out[key] = without_retired(groups[key], value, f"{prefix}{key}.")
+        else:
+            out[key] = value
+    return out
+
+
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Rebuild a (nested) config dataclass from `to_dict` output; unknown keys are an error."""
+    """Rebuild a (nested) config dataclass from `to_dict` output; unknown keys are an error,
+    retired ones are dropped at their off value (see without_retired)."""
+    return _build(cls, without_retired(cls, data))
+
+
+def _build(cls: type, data: dict[str, Any]) -> Any:
     kwargs: dict[str, Any] = {}
     names = {f.name: f for f in fields(cls)}
     for key, value in data.items():
@@ -165,7 +207,7 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
             raise ValueError(f"unknown setting {key!r} for {cls.__name__}")
         default = getattr(cls(), key) if callable(cls) else None
         if is_dataclass(default):
-            kwargs[key] = from_dict(type(default), value)
+            kwargs[key] = _build(type(default), value)
         elif isinstance(default, tuple):
             kwargs[key] = _tuplify(value)
         else:

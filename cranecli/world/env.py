@@ -181,7 +181,7 @@ class TowerCraneEnv(gym.Env):
         self.scene.set_load(self.joints)
         self.clearance = self.scene.clearance()
         collision = self.clearance < self.cfg.safety_distance
-        cost = float(R.shaping_cost(energy, switched, reversed_, stalled, self.cfg.reward, self.clearance))
+        cost = float(R.shaping_cost(energy, switched, reversed_, stalled, self.cfg.reward))
         self.prev_motion = moved / self._max_step
         self.prev_ops, self.prev_signs = ops, signs
 

@@ -9,8 +9,7 @@ space in units of each operation's max step (|d theta| / 3 deg + |d r| / 2 m + |
 operation counts alike, so the planner gains as much by hoisting as by slewing.
 shaping_cost (goal-independent, stored per step so HER relabelling recomputes only the rest) =
 energy_weight * metres moved + time_cost + switch_penalty * switched + reverse_penalty * reversed
-+ stall_penalty * stalled + proximity_penalty * max(0, proximity_distance - clearance) (0 by
-default, as in the paper's reward: a 0.3 weight trained worse here, see the README).
++ stall_penalty * stalled.
 
 Everything is vectorised over a leading batch dimension: HER relabels a whole minibatch in one call.
 """
@@ -37,11 +36,9 @@ def is_success(achieved: np.ndarray, desired: np.ndarray, cfg: RewardConfig) -> 
     return cartesian_distance(achieved, desired) <= cfg.goal_tolerance
 
 
-def shaping_cost(energy, switched, reversed_, stalled, cfg: RewardConfig, clearance=np.inf) -> np.ndarray:
+def shaping_cost(energy, switched, reversed_, stalled, cfg: RewardConfig) -> np.ndarray:
     """The goal-independent part of the 'otherwise' branch (a cost, subtracted)."""
-    near = np.maximum(cfg.proximity_distance - np.asarray(clearance, dtype=np.float64), 0.0)
     return (cfg.energy_weight * np.asarray(energy, dtype=np.float64) + cfg.time_cost
-            + cfg.proximity_penalty * near
             + cfg.switch_penalty * np.asarray(switched, dtype=np.float64)
             + cfg.reverse_penalty * np.asarray(reversed_, dtype=np.float64)
             + cfg.stall_penalty * np.asarray(stalled, dtype=np.float64))
