@@ -17,8 +17,8 @@ from cranecli.cli import app
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import profile_config
 from cranecli.learn.history import History
+from cranecli.world.actions import command
 from cranecli.world.config import EnvConfig
-from cranecli.world.env import command
 from cranecli.world.geometry import box_box_distance
 from cranecli.world.kinematics import lidar_origin, load_centre
 from cranecli.world.lidar import heading, scan_points
@@ -85,7 +85,7 @@ def test_predicted_clearance_matches_the_clearance_after_the_move(gap):
         for a in actions:  # the shield judges a move by its midpoint and its end
             along = []
             for f in (0.5, 1.0):
-                scene.set_load(joints + f * command("hybrid", a, CFG)[0])
+                scene.set_load(joints + f * command("hybrid", a, CFG).delta)
                 along.append(scene.clearance())
             true.append(min(along))
     finally:

@@ -35,9 +35,10 @@ import pyarrow.parquet as pq
 from .. import __version__
 from ..artifacts import atomic_dir, recover_dir, sha256_file
 from ..errors import CraneError
-from ..world.scene import quiet_stdout
+from ..world.actions import ACTION_MODES
 from ..world.config import EnvConfig, from_dict, to_dict
 from ..world.kinematics import joints_to_cartesian
+from ..world.scene import quiet_stdout
 from .metrics import drive_events
 from .planner import Planner
 from .stats import agreement, bootstrap_interval, lift_matrix
@@ -121,7 +122,6 @@ class PolicyFactory:
 
 
 REFERENCE_PLANNERS = ("grid",)
-ACTION_MODES = ("hybrid", "continuous", "discrete")
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..world.env import DISCRETE_ACTIONS
+from ..world.actions import DISCRETE_ACTIONS
 from .common import Inputs, adam, finite_or_raise, soft_update
 from .config import NetConfig, TrainConfig
 from .networks import Encoder, conv_circular, init_orthogonal, mlp, nhwc_features, scans_nhwc

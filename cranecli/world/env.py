@@ -10,12 +10,7 @@ Observation (a Dict, the GoalEnv convention, HER-ready):
 Goals are in joint space so HER can relabel with any visited position; the networks see the goal
 relative to the load (see learn/). Success is judged in metres (RewardConfig.goal_tolerance).
 
-Action modes over one simulator:
-  hybrid      Tuple(Discrete(3), Box(-1, 1, (3,))): operation k and the three speeds; only x[k] moves,
-              at least speed_floor of its max step (sign kept).
-  continuous  Box(-1, 1, (3,)): all three operations move at once.
-  discrete    Discrete(10): Guo et al.'s +-1 deg slew, +-1 m trolley, +-1 m hoist and the four
-              trolley+slew combinations.
+Action modes over one simulator: hybrid, continuous, discrete (world/actions.py).
 A collision ends the episode as `terminated`; reaching the goal too; the step limit is `truncated`.
 """
 
@@ -29,19 +24,11 @@ import numpy as np
 from gymnasium import spaces
 
 from . import reward as R
+from .actions import action_space, check_mode, command
 from .config import EnvConfig, WorldGenConfig
 from .kinematics import joints_to_cartesian
 from .model import Task, World
 from .scene import Scene
-
-ACTION_MODES = ("hybrid", "continuous", "discrete")
-OPERATIONS = ("slew", "trolley", "hoist")
-# Guo et al.'s 10 actions as multiples of the discrete step (slew, trolley, hoist).
-DISCRETE_ACTIONS = np.array([
-    [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
-    [1, 1, 0], [1, -1, 0], [-1, 1, 0], [-1, -1, 0],
-], dtype=np.float64)
-
 
 class TowerCraneEnv(gym.Env):
     """A tower crane carrying a load from a start to a goal through a site it sees only by lidar.
@@ -60,8 +47,7 @@ class TowerCraneEnv(gym.Env):
                  config: EnvConfig | None = None, task_mode: str = "sample",
                  gen_config: WorldGenConfig | None = None, world_seed: int = 0,
                  scene_factory: Any = None):
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, not {action_mode!r}")
+        check_mode(action_mode)
         if task_mode not in ("sample", "set"):
             raise ValueError("task_mode must be 'sample' or 'set'")
         self.cfg = config or EnvConfig()
@@ -84,13 +70,7 @@ class TowerCraneEnv(gym.Env):
             "achieved_goal": spaces.Box(low, high, dtype=np.float32),
             "desired_goal": spaces.Box(low, high, dtype=np.float32),
         })
-        if action_mode == "hybrid":
-            self.action_space = spaces.Tuple((spaces.Discrete(3),
-                                              spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)))
-        elif action_mode == "continuous":
-            self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-        else:
-            self.action_space = spaces.Discrete(len(DISCRETE_ACTIONS))
+        self.action_space = action_space(action_mode)
         self._max_step = np.asarray(self.crane.max_step)
         self._low, self._high = np.asarray(self.crane.low), np.asarray(self.crane.high)
         self.scene: Scene | None = None
@@ -167,8 +147,9 @@ class TowerCraneEnv(gym.Env):
     def step(self, action):
         if self.scene is None:
             raise RuntimeError("call reset() before step()")
-        delta_cmd, ops, signs, op = command(self.action_mode, action, self.cfg)
-        new = np.clip(self.joints + delta_cmd, self._low, self._high)
+        cmd = command(self.action_mode, action, self.cfg)
+        ops, signs = cmd.moving, cmd.signs
+        new = np.clip(self.joints + cmd.delta, self._low, self._high)
         moved = new - self.joints
         prev_ag = self.joints.copy()
         energy = float(abs(moved[0]) * 0.5 * (self.joints[1] + new[1]) + abs(moved[1]) + abs(moved[2]))
@@ -196,7 +177,7 @@ class TowerCraneEnv(gym.Env):
             "energy": energy,
             "switched": switched,
             "reversed": reversed_,
-            "operation": op,
+            "operation": cmd.operation,
             "steps": self.t,
         }
         rew = float(self.compute_reward(ag, g, info))
@@ -241,33 +222,6 @@ class TowerCraneEnv(gym.Env):
             s.close()
         self._scenes.clear()
         self.scene = None
-
-
-def command(action_mode: str, action, cfg: EnvConfig):
-    """Joint deltas an action asks for, which operations move, their signs, and the hybrid op index.
-
-    A pure function of the action so that what judges a move before it is made (the lidar shield,
-    world/safety.py) reads it exactly as the env executes it.
-    """
-    crane = cfg.crane
-    max_step = np.asarray(crane.max_step)
-    ops = np.zeros(3, dtype=bool)
-    if action_mode == "hybrid":
-        k, x = int(action[0]), np.clip(np.asarray(action[1], dtype=np.float64), -1.0, 1.0)
-        sign = 1.0 if x[k] >= 0 else -1.0
-        speed = sign * max(abs(x[k]), cfg.speed_floor)
-        delta = np.zeros(3)
-        delta[k] = speed * max_step[k]
-        ops[k] = True
-        signs = np.zeros(3)
-        signs[k] = sign
-        return delta, ops, signs, k
-    if action_mode == "continuous":
-        x = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        ops = np.abs(x) > cfg.moving_threshold
-        return x * max_step, ops, np.sign(x) * ops, -1
-    unit = DISCRETE_ACTIONS[int(action)]
-    return unit * np.asarray(crane.discrete_step), unit != 0, unit, int(action)
 
 
 MISSING_INFO = (

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import EnvConfig
-from .env import command
+from .actions import command
 from .geometry import box_box_distance
 from .kinematics import clip_joints, lidar_origin, load_centre
 from .lidar import heading, ray_directions, scan_points
@@ -49,7 +49,7 @@ class LidarShield:
         crane = self.cfg.crane
         origin = lidar_origin(joints, crane, self.cfg.lidar.mount_height)
         pts = scan_points(scan, origin, self.cfg.lidar, heading(self.cfg.lidar, joints), self._dirs)
-        deltas = np.stack([command(action_mode, a, self.cfg)[0] for a in actions])
+        deltas = np.stack([command(action_mode, a, self.cfg).delta for a in actions])
         ends = clip_joints(joints + deltas, crane)
         mids = joints + 0.5 * (ends - joints)
         centres = load_centre(np.concatenate([mids, ends]), crane)
