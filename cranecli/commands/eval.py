@@ -153,6 +153,7 @@ def _execute(plan, run_dir: Path, worlds: Path, out_dir: Path, seed: int):
 
 
 def _print_summary(run_dir: Path, name: str, summary: dict, seed: int, out_dir: Path) -> None:
+    from ..evaluation.metrics import SUMMARISED, show
     from ..evaluation.report import wilson_interval
 
     res = summary["results"]
@@ -166,12 +167,8 @@ def _print_summary(run_dir: Path, name: str, summary: dict, seed: int, out_dir: 
     table.add_row("  trial-level Wilson CI (repeats are not independent)", f"[{tlo:.1%}, {thi:.1%}]")
     for outcome, count in res["outcomes"].items():
         table.add_row(f"  {outcome}", str(count))
-    for key, label in (("path_length", "path length (m)"), ("switches", "operation switches"),
-                       ("drive_events", "drive starts/stops/reversals"), ("steps", "steps"),
-                       ("energy", "energy (m, slew arc + trolley + hoist)"),
-                       ("min_clearance", "min clearance (m)")):
-        v = res["mean_over_successes"][key]
-        table.add_row(f"{label}, mean of solved", "-" if v is None else f"{v:.2f}")
+    for metric in SUMMARISED:
+        table.add_row(f"{metric.titled}, mean of solved", show(res["mean_over_successes"][metric.name]))
     table.add_row("decision time (ms, mean / p99)",
                   f"{res['decision_ms_mean']:.3f} / {res['decision_ms_p99']:.3f}")
     table.add_row("planning time per trial (ms)", f"{res['planning_ms_mean']:.1f}")

@@ -25,25 +25,14 @@ import pandas as pd
 
 from ..artifacts import atomic_dir, sha256_file
 from ..errors import CraneError
-from .metrics import drive_events
+from .metrics import COMPARED, drive_events, show
 from .runner import PATHS_FILE, SUMMARY_FILE, TRIALS_FILE, natural_key
 from .stats import LiftMatrix, bootstrap_interval, lift_matrix, paired_test
 
 KEY = ["world_set", "world_id", "task_id", "repeat"]
-# (column of trials.parquet, table heading) of the metrics averaged over commonly solved trials.
-PAIRED_METRICS = [
-    ("path_length", "path (m)"),
-    ("switches", "switches"),  # operation complexity, count 1 (evaluation/metrics.py)
-    ("drive_events", "drive events"),  # operation complexity, count 2: the paper's claim
-    ("steps", "steps"),  # the paper's transportation time
-    ("energy", "energy (m)"),
-    ("decision_ms_mean", "decision (ms)"),
-    ("planning_ms", "compute/trial (ms)"),  # optional: all planner time of a trial
-]
-OPTIONAL_METRICS = ("planning_ms", "drive_events")
 HEADINGS = ["run", "method", "seeds", "success [95% CI over lifts]", "per seed",
             "vs first [95% CI]", "signed-rank p", "trial-level Wilson", "McNemar p (trials)",
-            "b / c"] + [name for _, name in PAIRED_METRICS]
+            "b / c"] + [m.column for m in COMPARED]
 # The console's table: what fits 80 columns.
 CONSOLE_HEADINGS = ["run", "seeds", "success % [95% CI]", "vs 1st", "p", "drives"]
 # Config fields that do not make a different configuration (pooled over).
@@ -159,8 +148,8 @@ def _read_eval_folder(ev: Path, run_dir: Path) -> tuple[dict[str, Any], pd.DataF
     except Exception as e:  # json and pyarrow raise several types for damaged files
         raise CraneError(f"the evaluation at {ev} is unreadable ({e}): run `crane eval` for "
                          f"{run_dir} again") from None
-    missing = [c for c in KEY[1:] + ["success"] + [m for m, _ in PAIRED_METRICS]
-               if c not in trials and c not in OPTIONAL_METRICS]
+    missing = [c for c in KEY[1:] + ["success"] + [m.name for m in COMPARED if not m.optional]
+               if c not in trials]
     if missing:
         raise CraneError(f"{ev / TRIALS_FILE} lacks columns {', '.join(missing)}: run `crane eval` "
                          f"for {run_dir} again")
@@ -386,7 +375,7 @@ def comparison_table(runs: Sequence[RunEval], pool: bool = True) -> tuple[pd.Dat
                 b, c = int((base & ~ok).sum()), int((~base & ok).sum())
                 rec.update({"mcnemar_b": b, "mcnemar_c": c, "mcnemar_p": mcnemar_exact(b, c)})
         solved = pd.concat([r.trials for r in row.members]).merge(common, on=KEY, how="inner")
-        for col, _ in PAIRED_METRICS:
+        for col in (m.name for m in COMPARED):
             vals = pd.to_numeric(solved[col], errors="coerce") if col in solved else pd.Series(dtype=float)
             rec[col] = float(vals.mean()) if len(vals) and vals.notna().all() else float("nan")
         out.append(rec)
@@ -412,12 +401,17 @@ def markdown_table(table: pd.DataFrame, n_common: int) -> str:
                   f"Wilcoxon test over lifts of the per-lift rate differences. Trial-level columns "
                   f"(Wilson interval over trials, exact McNemar test on paired trials between "
                   f"single-seed rows, b = trials only {first} solved, c = only the row's) treat "
-                  f"trials as independent and are too narrow. Path length, switches (changes of "
-                  f"the set of moving operations), drive events (starts, stops and reversals of "
-                  f"each drive), steps (transportation time), energy (slew arc + trolley + hoist "
-                  f"metres) and decision time are means over the {n_common} trials that every "
-                  f"run solved (the paper's fairness rule)."]
+                  f"trials as independent and are too narrow. {_metric_list()} are means "
+                  f"over the {n_common} trials that every run solved (the paper's fairness rule)."]
     return "\n".join(lines) + "\n"
+
+
+def _metric_list() -> str:
+    """The compared metrics in words: 'Steps (transportation time), path length (m), ... and ...'."""
+    words = [f"{m.label} ({', '.join(x for x in (m.explain, m.unit) if x)})" if m.explain or m.unit
+             else m.label for m in COMPARED]
+    text = ", ".join(words[:-1]) + " and " + words[-1]
+    return text[0].upper() + text[1:]
 
 
 def _pct(v: Any, signed: bool = False) -> str:
@@ -441,7 +435,7 @@ def format_rows(table: pd.DataFrame) -> list[list[str]]:
                  f"[{_pct(r['trial_ci95_low'])}, {_pct(r['trial_ci95_high'])}]",
                  "-" if mc is None or pd.isna(mc) else f"{mc:.3g}",
                  "-" if mc is None or pd.isna(mc) else f"{int(r['mcnemar_b'])} / {int(r['mcnemar_c'])}"]
-        cells += [_num(r[col]) for col, _ in PAIRED_METRICS]
+        cells += [show(r[m.name]) for m in COMPARED]
         out.append(cells)
     return out
 
@@ -454,12 +448,8 @@ def console_rows(table: pd.DataFrame) -> list[list[str]]:
         out.append([str(r["run"]), str(int(r["seeds"])),
                     f"{100 * r['success_rate']:.1f} [{100 * r['ci95_low']:.1f}, {100 * r['ci95_high']:.1f}]",
                     "-" if first else f"{100 * r['diff']:+.1f}",
-                    "-" if first else f"{r['signed_rank_p']:.2g}", _num(r["drive_events"])])
+                    "-" if first else f"{r['signed_rank_p']:.2g}", show(r["drive_events"])])
     return out
-
-
-def _num(v: float) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3g}" if abs(v) < 1 else f"{v:.2f}"
 
 
 # --------------------------------------------------------------------------- the report

@@ -37,9 +37,8 @@ from ..artifacts import atomic_dir, recover_dir, sha256_file
 from ..errors import CraneError
 from ..world.actions import ACTION_MODES
 from ..world.config import EnvConfig, from_dict, to_dict
-from ..world.kinematics import joints_to_cartesian
 from ..world.scene import quiet_stdout
-from .metrics import drive_events
+from .metrics import METRICS, SUMMARISED, Trace, measure
 from .planner import Planner
 from .stats import agreement, bootstrap_interval, lift_matrix
 from .protocol import REPEATS, Trial
@@ -59,11 +58,7 @@ _KEY_FIELDS = [("trial", pa.int32()), ("world_id", pa.int32()), ("task_id", pa.i
                ("repeat", pa.int32())]
 TRIALS_SCHEMA = pa.schema(_KEY_FIELDS + [
     ("env_seed", pa.int64()), ("outcome", pa.string()), ("success", pa.bool_()),
-    ("steps", pa.int32()), ("path_length", pa.float64()), ("switches", pa.int32()),
-    ("drive_events", pa.int32()),
-    ("energy", pa.float64()), ("min_clearance", pa.float64()), ("goal_error", pa.float64()),
-    ("decision_ms_mean", pa.float64()), ("decision_ms_p99", pa.float64()),
-    ("planning_ms", pa.float64()),
+    *((m.name, pa.int32() if m.integer else pa.float64()) for m in METRICS),
 ])
 # Only for a planner behind the lidar shield: decisions where the shield overrode its choice.
 SHIELD_FIELD = pa.field("shield_interventions", pa.int32())
@@ -243,7 +238,7 @@ def run_episode(env: Any, planner: Planner, trial: Trial) -> TrialResult:
     shielded = getattr(planner, "shield", None) is not None
     overrides0 = getattr(planner, "interventions", 0)
     joints, clear, ops = [env.joints.copy()], [float(info["clearance"])], [-1]
-    decide_ns, switches, energy = [], 0, 0.0
+    decide_ns, switched, energy = [], [], []
     outcome = "running"
     while outcome == "running":
         t0 = time.perf_counter_ns()
@@ -253,44 +248,30 @@ def run_episode(env: Any, planner: Planner, trial: Trial) -> TrialResult:
         joints.append(env.joints.copy())
         clear.append(float(info["clearance"]))
         ops.append(int(info["operation"]))
-        switches += bool(info["switched"])
-        energy += float(info["energy"])
+        switched.append(bool(info["switched"]))
+        energy.append(float(info["energy"]))
         outcome = info["outcome"]
         if (terminated or truncated) and outcome == "running":  # defensive: the env always names it
             outcome = "timeout"
-    result = _score(env, trial, np.array(joints), np.array(clear), np.array(ops), outcome,
-                    switches, energy, np.array(decide_ns, dtype=np.float64) / 1e6, reset_ns / 1e6)
+    trace = Trace(np.array(joints), np.array(clear), np.array(switched, dtype=bool),
+                  np.array(energy, dtype=np.float64), np.array(decide_ns, dtype=np.float64) / 1e6,
+                  reset_ns / 1e6, np.asarray(env.goal, dtype=np.float64), np.asarray(env.crane.max_step))
+    result = _score(trial, trace, outcome, np.array(ops))
     if shielded:
         result.row[SHIELD_FIELD.name] = int(planner.interventions - overrides0)
     return result
 
 
-def _score(env: Any, trial: Trial, joints: np.ndarray, clear: np.ndarray, ops: np.ndarray,
-           outcome: str, switches: int, energy: float, decide_ms: np.ndarray,
-           reset_ms: float) -> TrialResult:
-    xyz = joints_to_cartesian(joints)
-    goal_xyz = joints_to_cartesian(np.asarray(env.goal, dtype=np.float64))
-    steps = len(joints) - 1
-    row = {
-        "trial": trial.index, "world_id": trial.world_id, "task_id": trial.task_id,
-        "repeat": trial.repeat, "env_seed": trial.env_seed,
-        "outcome": outcome, "success": outcome == "reached", "steps": steps,
-        "path_length": float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum()),
-        "switches": int(switches), "drive_events": drive_events(joints, env.crane.max_step),
-        "energy": float(energy),
-        "min_clearance": float(clear.min()),
-        "goal_error": float(np.linalg.norm(xyz[-1] - goal_xyz)),
-        "decision_ms_mean": float(decide_ms.mean()) if steps else math.nan,
-        "decision_ms_p99": float(np.percentile(decide_ms, 99)) if steps else math.nan,
-        # All the compute the planner spent on the trial: the grid planner plans in reset(),
-        # a learned policy decides in act(); both are counted.
-        "planning_ms": float(reset_ms + decide_ms.sum()),
-    }
+def _score(trial: Trial, trace: Trace, outcome: str, ops: np.ndarray) -> TrialResult:
+    row = {"trial": trial.index, "world_id": trial.world_id, "task_id": trial.task_id,
+           "repeat": trial.repeat, "env_seed": trial.env_seed,
+           "outcome": outcome, "success": outcome == "reached", **measure(trace)}
+    joints, xyz = trace.joints, trace.xyz
     speeds = np.zeros_like(joints)
-    speeds[1:] = np.diff(joints, axis=0) / np.asarray(env.crane.max_step)
-    path = {"step": np.arange(steps + 1), "theta": joints[:, 0], "r": joints[:, 1],
+    speeds[1:] = np.diff(joints, axis=0) / trace.max_step
+    path = {"step": np.arange(trace.steps + 1), "theta": joints[:, 0], "r": joints[:, 1],
             "h": joints[:, 2], "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "operation": ops,
-            "clearance": clear, "decision_ms": np.concatenate([[math.nan], decide_ms])}
+            "clearance": trace.clearance, "decision_ms": np.concatenate([[math.nan], trace.decide_ms])}
     path.update({name: speeds[:, i] for i, name in enumerate(SPEED_COLUMNS)})
     return TrialResult(trial, row, path)
 
@@ -575,11 +556,9 @@ def summarise(trials: pa.Table, paths: pa.Table | None = None) -> dict[str, Any]
     p99 = float(np.percentile(decisions, 99)) if decisions.size else float(df["decision_ms_p99"].max())
     mean = float(decisions.mean()) if decisions.size else float(df["decision_ms_mean"].mean())
     ok = df[df["success"]]
-    metrics = ("path_length", "switches", "drive_events", "steps", "energy", "min_clearance",
-               "goal_error")
 
     def means(frame) -> dict[str, float | None]:
-        return {m: (float(frame[m].mean()) if len(frame) else None) for m in metrics}
+        return {m.name: (float(frame[m.name].mean()) if len(frame) else None) for m in SUMMARISED}
 
     one_set = df.assign(world_set="")
     lifts = lift_matrix([one_set]) if len(df) else None
