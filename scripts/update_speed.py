@@ -35,8 +35,16 @@ def load_package(directory: Path, alias: str):
     return mod
 
 
+def bench_module(pkg: str):
+    """The module holding the benchmark replay: crane's throughput.py, learn/bench.py before it."""
+    try:
+        return importlib.import_module(pkg + ".throughput")
+    except ImportError:
+        return importlib.import_module(pkg + ".learn.bench")
+
+
 def setup(pkg: str, algo: str):
-    bench = importlib.import_module(pkg + ".learn.bench")
+    bench = bench_module(pkg)
     agents = importlib.import_module(pkg + ".learn.agents")
     config = importlib.import_module(pkg + ".learn.config")
     cfg = config.profile_config("default", algo=algo)
@@ -86,7 +94,7 @@ def main() -> None:
     global THREADS
     THREADS = args.threads
     load_package(args.old.resolve(), "cranecli_old")
-    from cranecli.learn.bench import dense_gflops
+    from cranecli.throughput import dense_gflops
 
     res: dict = {"dense_gflops": dense_gflops(args.threads), "threads": args.threads}
     for algo in args.algos.split(","):

@@ -18,7 +18,7 @@ from cranecli.learn.policy import load_agent, save_policy
 from cranecli.learn.replay import EpisodeReplay
 from cranecli.learn.trainer import Trainer, run_episode
 from cranecli.world.reward import is_success, reward as reward_fn
-from cranecli.world.toy import make_toy_env, toy_config
+from toy import make_toy_env, toy_config
 
 ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
 MAX_STEPS = 30

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from cranecli.learn.agents import make_agent
-from cranecli.learn.bench import _replay_for
+from cranecli.throughput import _replay_for
 from cranecli.learn.config import profile_config
 from cranecli.learn.dueling_dqn import ResidualTrunk
 from cranecli.learn.networks import Encoder, LidarTrunk, MultiPassQ

@@ -2,7 +2,7 @@
 a couple of CPU minutes, and the same run with a broken update (zero learning rate) must not.
 
 The toy is the real TowerCraneEnv (observation, reward, hybrid action, HER info) on a numpy scene
-with a 4 x 32 lidar and short lifts; see cranecli/world/toy.py.
+with a 4 x 32 lidar and short lifts; see tests/toy.py.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 
 from cranecli.learn.config import NetConfig, profile_config
 from cranecli.learn.trainer import Trainer
-from cranecli.world.toy import make_toy_env, toy_config
+from toy import make_toy_env, toy_config
 
 BAR = 0.7  # held-out success (30 tasks, deterministic policy), best of the last 3 epoch evaluations
 # One fixed seed, as RL library tests do. The hybrid agent is seed-sensitive on this budget: seed 1

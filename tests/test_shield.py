@@ -24,7 +24,7 @@ from cranecli.world.kinematics import lidar_origin, load_centre
 from cranecli.world.lidar import heading, scan_points
 from cranecli.world.safety import LidarShield, box_clearance
 from cranecli.world.scene import Scene
-from cranecli.world.toy import make_toy_env, toy_config
+from toy import make_toy_env, toy_config
 
 from conftest import make_world
 from test_scene import random_scene

@@ -15,7 +15,7 @@ from cranecli.learn.agents import make_agent
 from cranecli.learn.teacher import ShieldTeacher
 from cranecli.learn.trainer import Trainer
 from cranecli.world.config import EnvConfig
-from cranecli.world.toy import make_toy_env, toy_config
+from toy import make_toy_env, toy_config
 
 from test_replay import RCFG, frame_of, make_replay, straight_episode
 from test_shield import wall_scene

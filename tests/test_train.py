@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from cranecli.cli import app
 from cranecli.learn.config import profile_config
 from cranecli.learn.policy import load_agent, load_policy
-from cranecli.learn.run import prepare_run
+from cranecli.learn.run_folder import prepare_run
 from cranecli.learn.trainer import TrainingDiverged
 
 runner = CliRunner()

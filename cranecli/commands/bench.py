@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from ._common import console, user_errors
+from .console import console, user_errors
 
 
 @user_errors
@@ -22,13 +22,11 @@ def bench(
     """Time env steps (full 128 x 16 lidar, 18 obstacles), lidar scans and clearance checks on one
     core; policy decision time (batch 1, one thread), training update time (default profile) and
     replay bytes per stored step."""
-    from ..benchmarks import bench_env, pin_one_core, restore_cores
+    from ..throughput import bench_env, bench_learn, pin_one_core, restore_cores
 
     cores = pin_one_core()  # env and decision figures are per core
     res = bench_env(str(worlds) if worlds else None, steps=steps, repeats=repeats)
     if learn:
-        from ..learn.bench import bench_learn
-
         res.update(bench_learn(repeats=repeats, pinned=lambda: restore_cores(cores)))
     if as_json:
         print(json.dumps(res, sort_keys=True))

@@ -14,7 +14,7 @@ from rich.table import Table
 
 from ..artifacts import folder_lock, recover_dir
 from ..errors import CraneError
-from ._common import console, note, user_errors
+from .console import console, note, user_errors
 
 EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
 

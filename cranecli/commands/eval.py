@@ -21,7 +21,7 @@ from rich.table import Table
 
 from ..artifacts import folder_lock
 from ..errors import CraneError
-from ._common import console, note, user_errors
+from .console import console, note, user_errors
 
 
 # The generalisation suite spends its trials on distinct lifts: the repeats of a lift nearly always

@@ -24,7 +24,7 @@ from ..world.config import CraneConfig, WorldGenConfig, to_dict
 from ..world.generate import GENERATOR_CONSTANTS, generate_set
 from ..world.model import Task, World
 from ..world.storage import MANIFEST_FILE, load_set, write_set
-from ._common import console, note, user_errors
+from .console import console, note, user_errors
 
 # Which random stream each set draws from: the test set never shares draws with training.
 SET_STREAMS = {"train": 0, "test": 1, "val": 2}

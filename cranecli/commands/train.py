@@ -11,7 +11,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ._common import console, note, user_errors
+from .console import console, note, user_errors
 from ..artifacts import folder_lock
 from ..errors import CraneError
 
@@ -131,7 +131,7 @@ def train(
     import torch
 
     from ..learn.config import apply_overrides, profile_config, validate
-    from ..learn.run import check_run_dir
+    from ..learn.run_folder import check_run_dir
 
     if seeds is not None:
         if run is None:
@@ -191,7 +191,7 @@ def explicit_settings(ctx: typer.Context, cfg) -> dict:
 
 def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: bool, force: bool,
                   expect: dict) -> None:
-    from ..learn.run import prepare_run, run_training
+    from ..learn.run_folder import prepare_run, run_training
 
     progress = Progress(TextColumn("[bold]epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("success {task.fields[success]}"), TextColumn("eval {task.fields[eval]}"),

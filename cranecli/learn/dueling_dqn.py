@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..world.actions import DISCRETE_ACTIONS
-from .common import Inputs, adam, finite_or_raise, soft_update
+from .parts import Inputs, adam, finite_or_raise, soft_update
 from .config import NetConfig, TrainConfig
 from .networks import Encoder, conv_circular, init_orthogonal, mlp, nhwc_features, scans_nhwc
 

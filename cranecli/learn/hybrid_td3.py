@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import Inputs, TwinCriticNets, finite_or_raise
+from .parts import Inputs, TwinCriticNets, finite_or_raise
 from .config import TrainConfig
 from .networks import MultiPassQ
 

@@ -26,13 +26,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import Inputs, TwinCriticNets, finite_or_raise
+from .parts import Inputs, TwinCriticNets, finite_or_raise
 from .config import TrainConfig
 from .networks import mlp
 
 
-class TwinQ(nn.Module):
-    """Q(s, x) from the encoder features h and the action x: one value."""
+class ActionQ(nn.Module):
+    """Q(s, x) of the whole action x from the encoder features h: one value (each of the twin
+    critics is one)."""
 
     def __init__(self, in_dim: int, hidden: int, action_dim: int = 3, layer_norm: bool = False):
         super().__init__()
@@ -57,7 +58,7 @@ class TD3:
         self.cfg, self.device = cfg, torch.device(device)
         env = cfg.env
         self.inputs = Inputs(env, self.device, cfg.net.goal_scales)
-        self.nets = TwinCriticNets(cfg, self.device, TwinQ)
+        self.nets = TwinCriticNets(cfg, self.device, ActionQ)
         nets = self.nets
         self.encoder, self.q1, self.q2, self.actor = nets.encoder, nets.q1, nets.q2, nets.actor
         self.encoder_t, self.q1_t, self.q2_t, self.actor_t = nets.encoder_t, nets.q1_t, nets.q2_t, nets.actor_t

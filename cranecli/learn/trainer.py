@@ -35,7 +35,7 @@ from ..artifacts import atomic_dir, atomic_path, write_json
 from ..world.env import TowerCraneEnv
 from ..world.reward import is_success, reward as reward_fn
 from .agents import make_agent
-from .common import linear_schedule
+from .parts import linear_schedule
 from .config import TrainConfig
 from .history import History
 from .policy import load_agent, policy_weights, save_policy

@@ -1,4 +1,4 @@
-"""What every command shares: turning a CraneError (or an interrupt) into one red sentence."""
+"""The commands' console: their output, notes, and a CraneError (or an interrupt) as one red sentence."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
-"""What every agent shares: turning replay batches and histories into tensors, target updates,
-the exploration schedule. Agents stay small: each file reads top to bottom."""
+"""The parts every agent is built from: turning replay batches and histories into tensors, target
+updates, the exploration schedule, the TD3 family's networks. Agents stay small: each file reads top
+to bottom."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A tiny, fast crane goal task without pybullet: the learning test's fixture.
+"""A test fixture, not part of crane: a tiny, fast crane goal task without pybullet.
 
 The same TowerCraneEnv (observation layout, reward, action modes, HER-ready info), on a numpy scene:
 the lidar and clearance are the closed-form ray-box and box-box geometry of `geometry.py` (the
@@ -13,13 +13,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from .config import EnvConfig, LidarConfig, WorldGenConfig
-from .env import TowerCraneEnv
-from .generate import generate_tasks
-from .geometry import box_box_distance, ray_box_distance
-from .kinematics import lidar_origin, load_centre
-from .lidar import heading, ray_directions, rotate_z
-from .model import World
+from cranecli.world.config import EnvConfig, LidarConfig, WorldGenConfig
+from cranecli.world.env import TowerCraneEnv
+from cranecli.world.generate import generate_tasks
+from cranecli.world.geometry import box_box_distance, ray_box_distance
+from cranecli.world.kinematics import lidar_origin, load_centre
+from cranecli.world.lidar import heading, ray_directions, rotate_z
+from cranecli.world.model import World
 
 TOY_LIDAR = LidarConfig(columns=32, rows=4, pitch=-0.4)
 TOY_GEN = replace(WorldGenConfig(), task_theta_range=(math.radians(20), math.radians(70)),
