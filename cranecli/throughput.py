@@ -29,6 +29,7 @@ from .world.config import EnvConfig
 from .world.env import TowerCraneEnv
 from .world.reward import is_success, reward
 from .world.safety import LidarShield
+from .world.tasks import GeneratedTasks
 
 
 def _median_ms(fn: Callable[[], None], n: int, repeats: int) -> float:
@@ -44,7 +45,8 @@ def _median_ms(fn: Callable[[], None], n: int, repeats: int) -> float:
 def bench_env(world_set: str | None = None, steps: int = 1500, repeats: int = 3, seed: int = 0,
               action_mode: str = "hybrid") -> dict[str, float]:
     """Steps per second of the full env (lidar 128 x 16, all obstacles) under random actions."""
-    env = TowerCraneEnv(world_set=world_set, action_mode=action_mode, config=EnvConfig())
+    tasks = GeneratedTasks.over(world_set) if world_set else None
+    env = TowerCraneEnv(tasks, action_mode=action_mode, config=EnvConfig())
     env.action_space.seed(seed)
     obs, _ = env.reset(seed=seed)
     rates = []

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from cranecli.world.env import TowerCraneEnv
+from cranecli.world.tasks import GeneratedTasks
 from cranecli.world.wrappers import NormalisedGoals
 
 MODEL_ENV = "CRANE_SB3_RUN"  # the folder this script wrote, for the planner factory
@@ -33,7 +34,7 @@ POLICY_FILE = "sb3_policy.zip"
 
 
 def make_env(worlds: str) -> NormalisedGoals:
-    return NormalisedGoals(TowerCraneEnv(world_set=worlds, action_mode="continuous"))
+    return NormalisedGoals(TowerCraneEnv(GeneratedTasks.over(worlds), action_mode="continuous"))
 
 
 def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:

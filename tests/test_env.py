@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 import cranecli  # noqa: F401  (registers crane/TowerCrane-v0)
 from cranecli.world.env import TowerCraneEnv
+from cranecli.world.tasks import GeneratedTasks, StoredTasks
 from cranecli.world.model import Task
 
 from conftest import make_world
@@ -22,16 +23,29 @@ def test_check_env_passes(mode):
 
 
 def test_env_from_a_world_set(tiny_set):
-    env = TowerCraneEnv(world_set=tiny_set / "test", task_mode="set")
+    env = TowerCraneEnv(tiny_set / "test")
     obs, info = env.reset(seed=1)
     assert env.observation_space.contains(obs)
     assert info["world_id"] in {w.world_id for w in env.worlds}
-    assert any(t.task_id == info["task_id"] and t.world_id == info["world_id"] for t in env.tasks)
+    assert any(t.task_id == info["task_id"] and t.world_id == info["world_id"] for t in env.tasks.tasks)
     env.close()
 
 
+def test_gym_make_takes_one_task_source_and_names_the_old_arguments(tiny_set):
+    env = gym.make("crane/TowerCrane-v0", tasks=GeneratedTasks.over(tiny_set / "train"), action_mode="discrete")
+    obs, info = env.reset(seed=2)
+    assert info["task_id"] == -1 and env.observation_space.contains(obs)  # a new lift, not a stored one
+    env.close()
+    with pytest.raises(ValueError, match="one task source, not task_mode=, world_set="):
+        TowerCraneEnv(world_set=tiny_set / "train", task_mode="set")
+    with pytest.raises(ValueError, match="StoredTasks"):
+        TowerCraneEnv(tasks=[Task(0, 0, np.zeros(3), np.ones(3))])
+    with pytest.raises(ValueError, match="every world"):
+        StoredTasks([make_world([[20.0, 0.0, 3.0]], [[1.0, 1.0, 1.0]])], [])
+
+
 def test_seeded_resets_are_reproducible(tiny_set):
-    a, b = (TowerCraneEnv(world_set=tiny_set / "train") for _ in range(2))
+    a, b = (TowerCraneEnv(GeneratedTasks.over(tiny_set / "train")) for _ in range(2))
     oa, _ = a.reset(seed=11)
     ob, _ = b.reset(seed=11)
     for _ in range(20):
@@ -51,7 +65,7 @@ def hybrid(k, x):
 
 def test_hybrid_moves_only_the_chosen_operation_with_speed_floor(wall_world):
     task = Task(0, 0, np.array([1.0, 10.0, 10.0]), np.array([2.0, 20.0, 12.0]))
-    env = TowerCraneEnv(worlds=[wall_world], tasks=[task], task_mode="set")
+    env = TowerCraneEnv(StoredTasks([wall_world], [task]))
     env.reset(seed=0)
     j0 = env.joints.copy()
     env.step(hybrid(1, 0.5))
@@ -67,7 +81,7 @@ def test_hybrid_moves_only_the_chosen_operation_with_speed_floor(wall_world):
 
 def test_discrete_actions_are_guos_steps(wall_world):
     task = Task(0, 0, np.array([1.0, 10.0, 10.0]), np.array([2.0, 20.0, 12.0]))
-    env = TowerCraneEnv(worlds=[wall_world], tasks=[task], action_mode="discrete", task_mode="set")
+    env = TowerCraneEnv(StoredTasks([wall_world], [task]), action_mode="discrete")
     env.reset(seed=0)
     j0 = env.joints.copy()
     env.step(6)  # +slew and +trolley together
@@ -79,7 +93,7 @@ def test_load_driven_into_a_box_is_a_collision_at_half_a_metre(wall_world):
     # Load at theta = 0 (on +x), r = 10, h = 0: the wall's face is at x = 19; the load's at r + 1.
     task = Task(0, 0, np.array([0.0, 10.0, 0.0]), np.array([0.0, 10.0, 20.0]))
     world = make_world([[20.0, 0.0, 3.0]], [[1.0, 8.0, 3.0]])
-    env = TowerCraneEnv(worlds=[world], tasks=[task], task_mode="set")
+    env = TowerCraneEnv(StoredTasks([world], [task]))
     env.reset(seed=0)
     clearances, outcome, steps = [], None, 0
     for steps in range(1, 20):
@@ -98,7 +112,7 @@ def test_load_driven_into_a_box_is_a_collision_at_half_a_metre(wall_world):
 def test_lidar_sees_a_passing_truck(wall_world):
     # Load hovering at x = 10, y = 10 region; the truck drives along y through x = 10.
     task = Task(0, 0, np.array([np.pi / 4, 14.0, 6.0]), np.array([np.pi / 2, 20.0, 6.0]))
-    env = TowerCraneEnv(worlds=[wall_world], tasks=[task], task_mode="set")
+    env = TowerCraneEnv(StoredTasks([wall_world], [task]))
     obs, _ = env.reset(seed=0, options={"phases": [0.0, 0.0]})
     scans = [obs["observation"][: env.n_lidar].copy()]
     for _ in range(10):
@@ -110,7 +124,7 @@ def test_lidar_sees_a_passing_truck(wall_world):
 
 
 def test_compute_reward_is_vectorised_and_equals_step_reward(tiny_set):
-    env = TowerCraneEnv(world_set=tiny_set / "train")
+    env = TowerCraneEnv(GeneratedTasks.over(tiny_set / "train"))
     env.reset(seed=3)
     rng = np.random.default_rng(0)
     ags, gs, infos, rewards = [], [], [], []
@@ -137,7 +151,7 @@ def test_compute_reward_is_vectorised_and_equals_step_reward(tiny_set):
 
 def test_timeout_is_truncation_not_termination(wall_world):
     task = Task(0, 0, np.array([2.5, 10.0, 10.0]), np.array([2.5, 30.0, 10.0]))
-    env = TowerCraneEnv(worlds=[wall_world], tasks=[task], task_mode="set")
+    env = TowerCraneEnv(StoredTasks([wall_world], [task]))
     env.reset(seed=0)
     for t in range(150):
         _, _, term, trunc, info = env.step(hybrid(2, 1.0 if t % 2 else -1.0))  # up/down, never arrives

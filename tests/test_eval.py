@@ -26,6 +26,7 @@ from cranecli.evaluation.runner import (TIMING_COLUMNS, EvalJob, EvalRequest, Po
                                         execute, prepare, results_tables, run_episode, run_trials)
 from cranecli.world.config import EnvConfig
 from cranecli.world.env import TowerCraneEnv
+from cranecli.world.tasks import StoredTasks
 from cranecli.world.geometry import box_box_distance
 from cranecli.world.kinematics import load_centre
 from cranecli.world.model import Task, World
@@ -202,7 +203,7 @@ def test_grid_free_space_matches_the_analytic_box_distance(worlds):
 def test_grid_planner_solves_an_easy_lift_over_a_wall(wall_world):
     # The wall stands across x = 19..21 (6 m high); the truck's corridor ends at x = 11.25.
     task = Task(0, 0, np.array([0.0, 14.0, 1.0]), np.array([0.0, 28.0, 1.0]))
-    env = TowerCraneEnv(worlds=[wall_world], tasks=[task], task_mode="set")
+    env = TowerCraneEnv(StoredTasks([wall_world], [task]))
     trial = Trial(0, 0, 0, 0, env_seed=1, phases=(0.0, 0.3))
     planner = GridPlanner()
     res = run_episode(env, planner, trial)
@@ -222,7 +223,7 @@ def test_grid_planner_solves_an_easy_lift_over_a_wall(wall_world):
 def test_grid_planner_never_collides_on_static_worlds(worlds):
     ws = load_set(worlds)
     static = [_static_only(w) for w in ws.worlds]
-    env = TowerCraneEnv(worlds=static, tasks=ws.tasks, task_mode="set")
+    env = TowerCraneEnv(StoredTasks(static, ws.tasks))
     planner = GridPlanner()
     for trial in build_protocol(ws)[:6]:
         res = run_episode(env, planner, trial)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from cranecli.world.env import TowerCraneEnv
+from cranecli.world.tasks import GeneratedTasks
 
 RESET = dict(seed=5, options={"world_id": 0, "task_id": 0, "phases": np.linspace(0, 1, 18)})
 
@@ -33,7 +34,7 @@ def run_episode(env: TowerCraneEnv, actions: np.ndarray, goal: np.ndarray | None
 
 @pytest.fixture(scope="module")
 def episode(tiny_set):
-    env = TowerCraneEnv(world_set=tiny_set / "train", action_mode="continuous", task_mode="set")
+    env = TowerCraneEnv(tiny_set / "train", action_mode="continuous")
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (40, 3)).astype(np.float32)
     steps = run_episode(env, actions)
@@ -143,7 +144,7 @@ def test_sb3_her_buffer_without_infos_raises_the_fix(episode):
 def test_normalised_goals_keep_the_env_reward(tiny_set):
     from cranecli.world.wrappers import NormalisedGoals
 
-    env = NormalisedGoals(TowerCraneEnv(world_set=tiny_set / "train", action_mode="continuous"))
+    env = NormalisedGoals(TowerCraneEnv(GeneratedTasks.over(tiny_set / "train"), action_mode="continuous"))
     obs, _ = env.reset(seed=1)
     assert env.observation_space.contains(obs)
     rng = np.random.default_rng(1)

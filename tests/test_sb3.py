@@ -9,10 +9,11 @@ sb3 = pytest.importorskip("stable_baselines3")
 from stable_baselines3 import DQN, TD3, HerReplayBuffer  # noqa: E402
 
 from cranecli.world.env import TowerCraneEnv  # noqa: E402
+from cranecli.world.tasks import GeneratedTasks  # noqa: E402
 
 
 def test_sb3_td3_with_her_on_continuous(tiny_set):
-    env = TowerCraneEnv(world_set=tiny_set / "train", action_mode="continuous")
+    env = TowerCraneEnv(GeneratedTasks.over(tiny_set / "train"), action_mode="continuous")
     model = TD3("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
                 replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
                                           copy_info_dict=True),  # the relabelled rewards need the infos
@@ -27,7 +28,7 @@ def test_sb3_td3_with_her_on_continuous(tiny_set):
 
 
 def test_sb3_dqn_on_discrete(tiny_set):
-    env = TowerCraneEnv(world_set=tiny_set / "train", action_mode="discrete")
+    env = TowerCraneEnv(GeneratedTasks.over(tiny_set / "train"), action_mode="discrete")
     model = DQN("MultiInputPolicy", env, learning_starts=100, batch_size=32, buffer_size=2000,
                 policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
     model.learn(total_timesteps=300)

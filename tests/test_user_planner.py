@@ -91,7 +91,7 @@ def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_larg
     from examples.hold_planner import HoldPlanner
 
     run = "runs/reference/hybrid-td3"
-    env = TowerCraneEnv(world_set="data/worlds/test", action_mode="hybrid")
+    env = TowerCraneEnv("data/worlds/test", action_mode="hybrid")  # the set's stored lifts
     try:
         ops = {}
         for name, planner in (("plain", load_policy(run)), ("zero", HoldPlanner(run, 0.0)),

@@ -20,6 +20,7 @@ from cranecli.world.geometry import box_box_distance, ray_box_distance
 from cranecli.world.kinematics import lidar_origin, load_centre
 from cranecli.world.lidar import heading, ray_directions, rotate_z
 from cranecli.world.model import World
+from cranecli.world.tasks import GeneratedTasks, StoredTasks
 
 TOY_LIDAR = LidarConfig(columns=32, rows=4, pitch=-0.4)
 TOY_GEN = replace(WorldGenConfig(), task_theta_range=(math.radians(20), math.radians(70)),
@@ -81,6 +82,6 @@ def make_toy_env(action_mode: str = "hybrid", held_out: int = 0, seed: int = 0,
     tasks = []
     if held_out:
         tasks = generate_tasks(world, held_out, np.random.default_rng(10_000 + seed), TOY_GEN, toy_config().crane)
-    return TowerCraneEnv(worlds=[world], tasks=tasks, action_mode=action_mode, config=toy_config(max_steps),
-                         task_mode="set" if held_out else "sample", gen_config=TOY_GEN,
+    source = StoredTasks([world], tasks) if held_out else GeneratedTasks([world], TOY_GEN)
+    return TowerCraneEnv(source, action_mode=action_mode, config=toy_config(max_steps),
                          scene_factory=AnalyticScene)

@@ -294,11 +294,12 @@ class TrialRunner:
     def __init__(self, job: EvalJob, planner: Planner | None = None):
         from ..world.env import TowerCraneEnv
         from ..world.storage import load_set
+        from ..world.tasks import StoredTasks
 
         self.planner = planner if planner is not None else job.factory()
         cfg = eval_env_config(self.planner, job.lidar_noise)
-        self.env = TowerCraneEnv(world_set=load_set(job.worlds), action_mode=self.planner.action_mode,
-                                 config=cfg, task_mode="set")
+        self.env = TowerCraneEnv(StoredTasks.of_set(load_set(job.worlds)), action_mode=self.planner.action_mode,
+                                 config=cfg)
 
         self._warm = False
 

@@ -34,6 +34,7 @@ from .. import __version__
 from ..artifacts import atomic_dir, atomic_path, write_json
 from ..world.env import TowerCraneEnv
 from ..world.reward import is_success, reward as reward_fn
+from ..world.tasks import GeneratedTasks, StoredTasks
 from .agents import make_agent
 from .parts import linear_schedule
 from .config import TrainConfig
@@ -140,10 +141,9 @@ class Trainer:
             with torch.random.fork_rng(devices=[]):
                 self.policy_agent = make_agent(cfg, self.device)
         mode = self.agent.action_mode
-        self.env = env or TowerCraneEnv(world_set=train_worlds, action_mode=mode, config=cfg.env,
-                                        task_mode="sample")
+        self.env = env or TowerCraneEnv(GeneratedTasks.over(train_worlds), action_mode=mode, config=cfg.env)
         if eval_env is None and eval_worlds is not None:
-            eval_env = TowerCraneEnv(world_set=eval_worlds, action_mode=mode, config=cfg.env, task_mode="set")
+            eval_env = TowerCraneEnv(StoredTasks.of_set(eval_worlds), action_mode=mode, config=cfg.env)
         self.eval_env = eval_env
         n_lid = cfg.env.lidar.rows * cfg.env.lidar.columns
         self.history = History(cfg.net.history, n_lid)
@@ -234,7 +234,7 @@ class Trainer:
         """Fixed held-out (world, task, seed) triples: the same every epoch and for every method."""
         if self.eval_env is None:
             return []
-        pairs = [(t.world_id, t.task_id) for t in self.eval_env.tasks]
+        pairs = [(t.world_id, t.task_id) for t in self.eval_env.tasks.tasks]
         # Round-robin over worlds so a prefix covers every world.
         by_world: dict[int, list] = {}
         for w, t in pairs:

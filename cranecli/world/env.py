@@ -17,7 +17,7 @@ A collision ends the episode as `terminated`; reaching the goal too; the step li
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -25,41 +25,45 @@ from gymnasium import spaces
 
 from . import reward as R
 from .actions import action_space, check_mode, command
-from .config import EnvConfig, WorldGenConfig
+from .config import EnvConfig
 from .kinematics import joints_to_cartesian
 from .model import Task, World
 from .scene import Scene
+from .tasks import TaskSource, task_source
+
+
+# The arguments TowerCraneEnv took before its one task source.
+_OLD_ARGUMENTS = ("world_set", "worlds", "task_mode", "gen_config", "world_seed")
+
 
 class TowerCraneEnv(gym.Env):
     """A tower crane carrying a load from a start to a goal through a site it sees only by lidar.
 
-    Build it from a world set (`world_set`: a path written by `crane gen-worlds`, or a loaded
-    WorldSet), or from explicit `worlds` and `tasks`; with neither, one world is generated from
-    `world_seed`. Each reset picks a world with the env's generator; `task_mode="sample"` draws a
-    fresh task in it (training), `"set"` takes one of the set's tasks (evaluation). `reset(options=)`
-    may fix `world_id`, `task_id`, a `task` (Task) and the dynamic obstacles' `phases`.
+    `tasks`, where the lifts come from (world/tasks.py): `StoredTasks` (a world set's own lifts;
+    a world set's path or WorldSet means these) or `GeneratedTasks` (a new lift at every reset, in
+    a set's worlds or in one generated world, which is the default). `reset(options=)` may fix
+    `world_id`, `task_id`, a `task` (Task) and the dynamic obstacles' `phases`.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, world_set: Any = None, worlds: Sequence[World] | None = None,
-                 tasks: Sequence[Task] | None = None, action_mode: str = "hybrid",
-                 config: EnvConfig | None = None, task_mode: str = "sample",
-                 gen_config: WorldGenConfig | None = None, world_seed: int = 0,
-                 scene_factory: Any = None):
+    def __init__(self, tasks: TaskSource | str | Path | Any = None, action_mode: str = "hybrid",
+                 config: EnvConfig | None = None, scene_factory: Any = None, **old: Any):
+        if old:
+            raise ValueError(
+                f"TowerCraneEnv takes its lifts from one task source, not {', '.join(k + '=' for k in sorted(old))}: "
+                "tasks=GeneratedTasks.over(PATH) for a new lift at each reset, tasks=PATH (or "
+                "StoredTasks.of_set(PATH)) for a world set's own lifts (cranecli.world.tasks)"
+                if set(old) <= set(_OLD_ARGUMENTS) else
+                f"TowerCraneEnv got unexpected arguments {', '.join(sorted(old))}")
         check_mode(action_mode)
-        if task_mode not in ("sample", "set"):
-            raise ValueError("task_mode must be 'sample' or 'set'")
         self.cfg = config or EnvConfig()
         self.crane = self.cfg.crane
         self.action_mode = action_mode
-        self.task_mode = task_mode
-        self.gen_cfg = gen_config or WorldGenConfig()
-        self.worlds, self.tasks = self._resolve_worlds(world_set, worlds, tasks, world_seed)
-        self._world_index = {w.world_id: i for i, w in enumerate(self.worlds)}
+        self.tasks = task_source(tasks)
+        self.worlds = self.tasks.worlds
         self._scenes: dict[int, Scene] = {}
         self._scene_factory = scene_factory or Scene  # the pybullet site; tests may pass another
-        self._sweeps: dict[int, Any] = {}
 
         lid = self.cfg.lidar
         self.n_lidar = lid.rows * lid.columns
@@ -78,16 +82,6 @@ class TowerCraneEnv(gym.Env):
         self.task: Task | None = None
 
     # ----------------------------------------------------------------- construction
-    def _resolve_worlds(self, world_set, worlds, tasks, world_seed):
-        if world_set is not None:
-            from .storage import load_set  # local: storage pulls in pyarrow
-            ws = load_set(world_set) if isinstance(world_set, (str, Path)) else world_set
-            return list(ws.worlds), list(ws.tasks)
-        if worlds is not None:
-            return list(worlds), list(tasks or [])
-        from .generate import generate_world
-        return [generate_world(0, np.random.default_rng(world_seed), self.gen_cfg)], []
-
     def _scene_for(self, world: World) -> Scene:
         if world.world_id not in self._scenes:
             self._scenes[world.world_id] = self._scene_factory(world, self.cfg)
@@ -98,15 +92,7 @@ class TowerCraneEnv(gym.Env):
         super().reset(seed=seed)
         opts = options or {}
         rng = self.np_random
-        if "world_id" in opts:
-            if opts["world_id"] not in self._world_index:
-                raise ValueError(f"no world {opts['world_id']} in this set")
-            world = self.worlds[self._world_index[opts["world_id"]]]
-        elif isinstance(opts.get("task"), Task):
-            world = self.worlds[self._world_index[opts["task"].world_id]]
-        else:
-            world = self.worlds[int(rng.integers(len(self.worlds)))]
-        self.task = self._pick_task(world, opts, rng)
+        world, self.task = self.tasks.pick(rng, opts, self.crane)
         self.scene = self._scene_for(world)
         if "phases" in opts:
             self.scene.set_world_phases(np.asarray(opts["phases"], dtype=np.float64))
@@ -126,23 +112,6 @@ class TowerCraneEnv(gym.Env):
         info = {"is_success": False, "outcome": "running", "clearance": self.clearance,
                 "world_id": world.world_id, "task_id": self.task.task_id}
         return obs, info
-
-    def _pick_task(self, world: World, opts: dict, rng: np.random.Generator) -> Task:
-        if isinstance(opts.get("task"), Task):
-            return opts["task"]
-        own = [t for t in self.tasks if t.world_id == world.world_id]
-        if "task_id" in opts:
-            match = [t for t in own if t.task_id == opts["task_id"]]
-            if not match:
-                raise ValueError(f"no task {opts['task_id']} in world {world.world_id}")
-            return match[0]
-        if self.task_mode == "set" and own:
-            return own[int(rng.integers(len(own)))]
-        from .generate import sample_task, world_sweep
-        if world.world_id not in self._sweeps:  # the swept boxes depend only on the world
-            self._sweeps[world.world_id] = world_sweep(world)
-        return sample_task(world, rng, self.gen_cfg, self.crane, task_id=-1,
-                           sweep=self._sweeps[world.world_id])
 
     def step(self, action):
         if self.scene is None:
