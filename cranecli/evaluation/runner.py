@@ -37,6 +37,7 @@ from ..artifacts import atomic_dir, recover_dir, sha256_file
 from ..errors import CraneError
 from ..world.actions import ACTION_MODES
 from ..world.config import EnvConfig, from_dict, to_dict
+from ..world.episode import play
 from ..world.scene import quiet_stdout
 from .metrics import METRICS, SUMMARISED, Trace, measure
 from .planner import Planner
@@ -231,33 +232,25 @@ class TrialResult:
 
 def run_episode(env: Any, planner: Planner, trial: Trial) -> TrialResult:
     """Reset the env into the trial's situation, let the planner drive it to the end, score it."""
-    obs, info = env.reset(seed=trial.env_seed, options=trial.reset_options())
-    t0 = time.perf_counter_ns()
-    planner.reset(env, obs)
-    reset_ns = time.perf_counter_ns() - t0
-    shielded = getattr(planner, "shield", None) is not None
     overrides0 = getattr(planner, "interventions", 0)
-    joints, clear, ops = [env.joints.copy()], [float(info["clearance"])], [-1]
-    decide_ns, switched, energy = [], [], []
-    outcome = "running"
-    while outcome == "running":
-        t0 = time.perf_counter_ns()
-        action = planner.act(obs)
-        decide_ns.append(time.perf_counter_ns() - t0)
-        obs, _, terminated, truncated, info = env.step(action)
+    joints, clear, ops, switched, energy = [], [], [], [], []
+
+    def watch(obs: dict, info: dict, action: Any, reward: float) -> None:
         joints.append(env.joints.copy())
         clear.append(float(info["clearance"]))
+        if action is None:  # the reset
+            ops.append(-1)
+            return
         ops.append(int(info["operation"]))
         switched.append(bool(info["switched"]))
         energy.append(float(info["energy"]))
-        outcome = info["outcome"]
-        if (terminated or truncated) and outcome == "running":  # defensive: the env always names it
-            outcome = "timeout"
+
+    played = play(env, planner, trial.env_seed, trial.reset_options(), watch)
     trace = Trace(np.array(joints), np.array(clear), np.array(switched, dtype=bool),
-                  np.array(energy, dtype=np.float64), np.array(decide_ns, dtype=np.float64) / 1e6,
-                  reset_ns / 1e6, np.asarray(env.goal, dtype=np.float64), np.asarray(env.crane.max_step))
-    result = _score(trial, trace, outcome, np.array(ops))
-    if shielded:
+                  np.array(energy, dtype=np.float64), played.decide_ms, played.reset_ms,
+                  np.asarray(env.goal, dtype=np.float64), np.asarray(env.crane.max_step))
+    result = _score(trial, trace, played.outcome, np.array(ops))
+    if getattr(planner, "shield", None) is not None:
         result.row[SHIELD_FIELD.name] = int(planner.interventions - overrides0)
     return result
 

@@ -33,6 +33,7 @@ import torch
 from .. import __version__
 from ..artifacts import atomic_dir, atomic_path, write_json
 from ..world.env import TowerCraneEnv
+from ..world.episode import play
 from ..world.reward import is_success, reward as reward_fn
 from ..world.tasks import GeneratedTasks, StoredTasks
 from .agents import make_agent
@@ -63,48 +64,67 @@ class EpisodeResult:
     refused: int = 0  # training actions the teacher refused
 
 
+class ActingAgent:
+    """An agent as the episode loop's driver: acts on its scan history (exploring, or uniformly at
+    random in warm-up) and keeps each step's stored action for the replay. With a `teacher` an
+    action it refuses is replaced by its choice and kept as a refused action at that step."""
+
+    def __init__(self, agent, history: History, rng: np.random.Generator, explore: bool,
+                 random_actions: bool = False, epsilon: float = 0.0, teacher: ShieldTeacher | None = None):
+        self.agent, self.history, self.rng = agent, history, rng
+        self.explore, self.random_actions, self.epsilon = explore, random_actions, epsilon
+        self.teacher = teacher
+        self.stored: list[np.ndarray] = []
+        self.refused_step: list[int] = []
+        self.refused_action: list[np.ndarray] = []
+
+    def reset(self, env: TowerCraneEnv, obs: dict) -> None:
+        self.history.reset(obs)
+        self.stored, self.refused_step, self.refused_action = [], [], []
+
+    def act(self, obs: dict):
+        if self.stored:  # the reset's observation is in the history already
+            self.history.push(obs)
+        if self.random_actions:
+            action, stored = self.agent.random_action(self.rng)
+        else:
+            action, stored = self.agent.act(*self.history.window(), explore=self.explore, rng=self.rng,
+                                            epsilon=self.epsilon)
+        if self.teacher is not None:
+            instead = self.teacher.check(self.agent, self.history.window(), action)
+            if instead is not None:
+                self.refused_step.append(len(self.stored))
+                self.refused_action.append(stored)
+                action, stored = instead, self.agent.stored(instead)
+        self.stored.append(stored)
+        return action
+
+
 def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
                 seed: int, explore: bool, random_actions: bool = False, epsilon: float = 0.0,
                 options: dict | None = None, teacher: ShieldTeacher | None = None) -> EpisodeResult:
-    """Play one episode; return it in replay form with its statistics. With a `teacher` an action
-    it refuses is replaced by its choice and kept as the episode's refused action at that step."""
-    obs, info = env.reset(seed=seed, options=options)
-    history.reset(obs)
+    """Play one episode; return it in replay form with its statistics (ActingAgent: `teacher`)."""
+    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon, teacher)
     n_lid = history.n_lidar
-    lidar, state, ach = [obs["observation"][:n_lid]], [obs["observation"][n_lid:]], [obs["achieved_goal"]]
-    actions, colls, costs = [], [], []
-    refused_step, refused_action = [], []
-    ret, switches, outcome = 0.0, 0, "timeout"
-    while True:
-        if random_actions:
-            action, stored = agent.random_action(rng)
-        else:
-            action, stored = agent.act(*history.window(), explore=explore, rng=rng, epsilon=epsilon)
-        if teacher is not None:
-            instead = teacher.check(agent, history.window(), action)
-            if instead is not None:
-                refused_step.append(len(actions))
-                refused_action.append(stored)
-                action, stored = instead, agent.stored(instead)
-        obs, r, term, trunc, info = env.step(action)
-        history.push(obs)
+    lidar, state, ach, colls, costs, switched = [], [], [], [], [], []
+
+    def watch(obs: dict, info: dict, action, reward: float) -> None:
         lidar.append(obs["observation"][:n_lid])
         state.append(obs["observation"][n_lid:])
         ach.append(obs["achieved_goal"])
-        actions.append(stored)
-        colls.append(info["collision"])
-        costs.append(info["shaping_cost"])
-        ret += r
-        switches += int(info["switched"])
-        if term or trunc:
-            outcome = info["outcome"]
-            break
-    ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), np.asarray(obs["desired_goal"]),
-                 np.asarray(actions), np.asarray(colls), np.asarray(costs, dtype=np.float32),
-                 np.asarray(refused_step, dtype=np.int64),
-                 np.asarray(refused_action, dtype=np.float32).reshape(len(refused_step), agent.action_dim))
-    return EpisodeResult(ep, ret, outcome == "reached", outcome, len(actions), switches,
-                         info.get("world_id", env.world.world_id), env.task.task_id, len(refused_step))
+        if action is not None:
+            colls.append(info["collision"])
+            costs.append(info["shaping_cost"])
+            switched.append(int(info["switched"]))
+
+    played = play(env, driver, seed, options, watch)
+    refused = len(driver.refused_step)
+    ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
+                 np.asarray(driver.stored), np.asarray(colls), np.asarray(costs, dtype=np.float32),
+                 np.asarray(driver.refused_step, dtype=np.int64),
+                 np.asarray(driver.refused_action, dtype=np.float32).reshape(refused, agent.action_dim))
+    return EpisodeResult(ep, played.ret, played.outcome == "reached", played.outcome, len(driver.stored),
+                         sum(switched), env.world.world_id, env.task.task_id, refused)
 
 
 @dataclass
