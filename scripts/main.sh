@@ -7,6 +7,7 @@
 # generates the worlds and trains the hybrid planner with the default profile instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+SECONDS=0
 bash scripts/setup.sh
 . .venv/bin/activate
 [ -f data/worlds/test/manifest.json ] || crane gen-worlds
@@ -32,7 +33,13 @@ if [ -d runs/reference ]; then
     runs+=("$dst")
   done
   crane compare "${runs[@]}" --out reports/quick
-  [ ${#shielded[@]} -eq 0 ] || crane compare "${shielded[@]}" runs/quick/grid --out reports/quick-shield
+  results="reports/quick/table.md"
+  if [ ${#shielded[@]} -gt 0 ]; then
+    crane compare "${shielded[@]}" runs/quick/grid --out reports/quick-shield
+    results="$results and reports/quick-shield/table.md"
+  fi
 else
   crane train
+  results="runs/hybrid-td3-near-s0 (policy.safetensors, metrics.parquet, evals.parquet)"
 fi
+echo "main.sh done in $((SECONDS / 60)) min $((SECONDS % 60)) s: results in $results"

@@ -147,6 +147,9 @@ def test_compare_writes_table_and_figures(evaluated, tmp_path):
     res = runner.invoke(app, ["compare", str(grid), str(greedy), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "trials every run solved" in " ".join(res.output.split())
+    lines = [line.rstrip() for line in res.stdout.splitlines()]
+    assert max(map(len, lines)) <= 80  # the headline table and its note fit a standard terminal
+    assert str(out / "table.md") in "".join(lines)  # where every column is (the path may wrap)
     md = (out / "table.md").read_text()
     assert "grid" in md and "greedy" in md and "95% CI" in md
     csv = pd.read_csv(out / "table.csv")

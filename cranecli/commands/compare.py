@@ -17,6 +17,7 @@ from ..errors import CraneError
 from .console import console, note, user_errors
 
 EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
+WIDTH = 80  # the console table and its note fit a standard terminal; table.md has every column
 
 
 @user_errors
@@ -40,7 +41,7 @@ def compare(
         help="Pool runs that differ only in the seed into one row (--no-pool: a row per run).")] = True,
 ) -> None:
     """Compare evaluated methods on the same trials: the paper's Table 1 and Figs. 5, 6 and 8-9."""
-    from ..evaluation.report import CONSOLE_HEADINGS, console_rows, load_run_eval, write_report
+    from ..evaluation.report import load_run_eval, write_report
 
     if not runs:
         raise CraneError("give the evaluated runs to compare: `crane compare runs/A runs/B`")
@@ -56,17 +57,32 @@ def compare(
         if lock.stale:
             note(f"took over a stale lock: {lock.stale}")
         report = write_report(loaded, out, worlds, pool)
-    table = Table(title=f"crane compare ({report.out_dir / 'table.md'} has every column)",
-                  box=box.SIMPLE_HEAD, pad_edge=False)
-    for col in CONSOLE_HEADINGS:
-        table.add_column(col, justify="left" if col == "run" else "right", no_wrap=col != "run",
-                         overflow="fold")
-    for row in console_rows(report.table):
-        table.add_row(*row)
-    console.print(table)
-    first = report.table["run"].iloc[0]
-    console.print(f"95% intervals over lifts (and seeds); vs first: paired over lifts against {first}, "
-                  f"p: signed-rank; drive events: mean over the {report.n_common} trials every run "
-                  f"solved. Written to {report.out_dir}: table.md, table.csv, " + ", ".join(report.figures))
+    _print_headline(report)
     for why in report.skipped:
         console.print(f"[yellow]skipped[/yellow] {why}")
+
+
+def _print_headline(report) -> None:
+    """The headline columns in at most WIDTH characters, then where every column is."""
+    from ..evaluation.report import CONSOLE_HEADINGS, console_rows
+
+    rows = console_rows(report.table)
+    width = min(console.width, WIDTH)
+    # Each figure column as wide as its widest cell, one space between columns; the run names get
+    # the rest, folded if longer.
+    cols = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(CONSOLE_HEADINGS)]
+    cols[0] = max(8, min(cols[0], width - sum(cols[1:]) - len(cols) + 1))
+    table = Table(box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, padding=0,
+                  title=f"crane compare: {len(rows)} rows")
+    for heading, w in zip(CONSOLE_HEADINGS, cols):
+        table.add_column(heading, justify="left" if heading == "run" else "right", width=w,
+                         no_wrap=heading != "run", overflow="fold")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table, width=width)
+    first = report.table["run"].iloc[0]
+    console.print(f"95% intervals over lifts (and seeds); vs 1st: paired over lifts against {first}; "
+                  f"p: signed-rank; drives: drive events, mean over the {report.n_common} trials every "
+                  "run solved.", width=width, markup=False, highlight=False)
+    console.print(f"Every column: {report.out_dir / 'table.md'} (and table.csv, "
+                  + ", ".join(report.figures) + ")", width=width, markup=False, highlight=False)

@@ -153,7 +153,7 @@ def _execute(plan, run_dir: Path, worlds: Path, out_dir: Path, seed: int):
 
 
 def _print_summary(run_dir: Path, name: str, summary: dict, seed: int, out_dir: Path) -> None:
-    from ..evaluation.metrics import SUMMARISED, show
+    from ..evaluation.metrics import BY_NAME, SUMMARISED, show
     from ..evaluation.report import wilson_interval
 
     res = summary["results"]
@@ -169,9 +169,9 @@ def _print_summary(run_dir: Path, name: str, summary: dict, seed: int, out_dir: 
         table.add_row(f"  {outcome}", str(count))
     for metric in SUMMARISED:
         table.add_row(f"{metric.titled}, mean of solved", show(res["mean_over_successes"][metric.name]))
-    table.add_row("decision time (ms, mean / p99)",
+    table.add_row(f"{BY_NAME['decision_ms_mean'].titled}, mean / p99 of all decisions",
                   f"{res['decision_ms_mean']:.3f} / {res['decision_ms_p99']:.3f}")
-    table.add_row("planning time per trial (ms)", f"{res['planning_ms_mean']:.1f}")
+    table.add_row(f"{BY_NAME['planning_ms'].titled}, mean", f"{res['planning_ms_mean']:.1f}")
     table.add_row("wall time (s)", f"{summary['execution']['wall_s']:.1f}")
     table.add_row("written to", str(out_dir))
     console.print(table)

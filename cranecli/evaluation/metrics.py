@@ -128,6 +128,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("planning_ms", "compute per trial", "ms", lambda tr: float(tr.reset_ms + tr.decide_ms.sum()),
            summarised=False, heading="compute/trial", optional=True),
 )
+BY_NAME = {m.name: m for m in METRICS}
 SUMMARISED = tuple(m for m in METRICS if m.summarised)
 COMPARED = tuple(m for m in METRICS if m.heading is not None)
 
