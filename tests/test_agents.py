@@ -281,24 +281,6 @@ def test_unrolled_lstm_used_for_acting_equals_torch_lstm():
     assert not torch.equal(enc(lid[:1], vec[:1]), enc(lid[1:], vec[1:]))
 
 
-def test_sector_closeness_reports_the_nearest_return_of_each_sector():
-    from cranecli.learn.config import NetConfig
-    from cranecli.learn.networks import Encoder
-
-    enc = Encoder(NetConfig(channels=(4, 8, 8), lstm_hidden=16, lidar_sectors=16), 16, 128, 18)
-    lid = torch.ones(2, 3, 16 * 128)
-    lid[1, 2, 5 * 128 + 20] = 0.25  # row 5, column 20 -> sector 2 (8 columns a sector)
-    lid[1, 2, 9 * 128 + 23] = 0.5  # same sector, farther: the nearest wins
-    lid[1, 2, 127] = 0.9  # last column -> last sector
-    got = enc.sector_closeness(lid)
-    want = torch.zeros(2, 3, 16)
-    want[1, 2, 2], want[1, 2, 15] = 0.75, 1.0 - 0.9
-    assert torch.allclose(got, want)
-    assert enc(lid, torch.zeros(2, 3, 18)).shape == (2, enc.out_dim) and enc.out_dim == 16 + 18 + 16
-    with pytest.raises(ValueError, match="must divide"):
-        Encoder(NetConfig(channels=(4, 8, 8), lstm_hidden=16, lidar_sectors=7), 16, 128, 18)
-
-
 def test_goal_features_at_each_scale_and_the_one_step_speed():
     """Scale 1 is the speed that lands the last step exactly (the env moves x_k max steps)."""
     from cranecli.learn.networks import goal_feature_dim, goal_features

@@ -51,8 +51,6 @@ def reference_trunk(trunk, lidar: torch.Tensor) -> torch.Tensor:
 
 def reference_forward(enc: Encoder, lidar: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
     B, H = lidar.shape[:2]
-    if enc.sectors:
-        vec = torch.cat([vec, enc.sector_closeness(lidar)], dim=-1)
     f = reference_trunk(enc.trunk, lidar.reshape(B * H, -1)).view(B, H, -1)
     h = F.relu(enc.lstm(torch.cat([f, vec], dim=-1))[0][:, -1])
     return torch.cat([h, vec[:, -1]], dim=-1) if enc.skip else h

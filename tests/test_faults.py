@@ -435,7 +435,8 @@ def test_every_read_verifies_what_it_reads(ws, case):
 
 
 RETIRED_OFF = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0, "her": {"redraw_reached": False},
-               "env": {"reward": {"proximity_penalty": 0.0, "proximity_distance": 2.0}}}
+               "net": {"lidar_sectors": 0},
+               "env": {"reward": {"proximity_penalty": 0.0, "proximity_distance": 2.0}, "lidar": {"frame": "world"}}}
 
 
 def _merge(into: dict, extra: dict) -> None:

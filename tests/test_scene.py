@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
-import pytest
 from hypothesis import given, settings, strategies as st
 
 from cranecli.world.config import EnvConfig, LidarConfig
 from cranecli.world.geometry import box_box_distance, ray_box_distance
 from cranecli.world.kinematics import lidar_origin, load_centre
-from cranecli.world.lidar import heading, ray_directions
+from cranecli.world.lidar import ray_directions
 from cranecli.world.scene import Scene
 
 from conftest import make_world
@@ -34,9 +32,6 @@ def random_scene(seed: int, n: int = 10):
 def oracle_scan(world, joints, step, cfg=CFG, inflate=0.0):
     o = lidar_origin(joints, cfg.crane, cfg.lidar.mount_height)
     dirs = ray_directions(cfg.lidar)
-    if cfg.lidar.frame == "jib":  # column 0 along the jib: turn the fan by the slew angle
-        c, s = np.cos(joints[0]), np.sin(joints[0])
-        dirs = dirs @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     start = o + dirs * cfg.lidar.min_range
     t = ray_box_distance(start, dirs, world.centres_at(step), world.half_extents + inflate) + cfg.lidar.min_range
     return np.minimum(t, cfg.lidar.max_range).reshape(cfg.lidar.rows, cfg.lidar.columns)
@@ -50,17 +45,11 @@ def test_ray_fan_geometry():
     np.testing.assert_allclose([el.min(), el.max()], [-0.8, 0.0])  # the default fan looks down
 
 
-def with_frame(frame: str) -> EnvConfig:
-    return replace(CFG, lidar=replace(CFG.lidar, frame=frame))
-
-
-@pytest.mark.parametrize("frame", ["world", "jib"])
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000))
-def test_lidar_matches_analytic_ray_box(frame, seed):
-    cfg = with_frame(frame)
+def test_lidar_matches_analytic_ray_box(seed):
     world, joints, step = random_scene(seed)
-    scene = Scene(world, cfg)
+    scene = Scene(world, CFG)
     try:
         scene.set_step(step)
         scene.set_load(joints)
@@ -69,36 +58,33 @@ def test_lidar_matches_analytic_ray_box(frame, seed):
         scene.close()
     # Bullet's mesh test has ~0.1 mm of edge tolerance: a ray grazing an edge may hit or miss.
     # Boxes shrunk and grown by 1 mm bracket every exact answer, so the scan must lie between them.
-    long_ = oracle_scan(world, joints, step, cfg, inflate=-1e-3)
-    short = oracle_scan(world, joints, step, cfg, inflate=1e-3)
+    long_ = oracle_scan(world, joints, step, CFG, inflate=-1e-3)
+    short = oracle_scan(world, joints, step, CFG, inflate=1e-3)
     # A ray that starts inside a box (origin within min_range of it): Bullet reports the exit face,
     # the oracle 0. The env never gets there (the load keeps 0.5 m clearance); skip those scenes.
     o = lidar_origin(joints, CFG.crane, CFG.lidar.mount_height)
     near = box_box_distance(o, np.zeros(3), world.centres_at(step), world.half_extents).min()
     if near > CFG.lidar.min_range + 1e-3:
         assert np.all(got >= short - 2e-3) and np.all(got <= long_ + 2e-3)
-        exact = oracle_scan(world, joints, step, cfg)
+        exact = oracle_scan(world, joints, step, CFG)
         assert np.mean(np.abs(got - exact) < 2e-3) > 0.995
 
 
-@pytest.mark.parametrize("frame", ["world", "jib"])
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000))
-def test_culled_scan_equals_full_scan(frame, seed):
-    cfg = with_frame(frame)
+def test_culled_scan_equals_full_scan(seed):
     world, joints, step = random_scene(seed, n=14)
-    scene = Scene(world, cfg)
+    scene = Scene(world, CFG)
     try:
         scene.set_step(step)
         culled = scene.scan(joints)
-        full = scene.lidar.scan(lidar_origin(joints, cfg.crane, cfg.lidar.mount_height),
-                                heading=heading(cfg.lidar, joints))
+        full = scene.lidar.scan(lidar_origin(joints, CFG.crane, CFG.lidar.mount_height))
     finally:
         scene.close()
     # Identical, except on rays that graze a box edge within Bullet's ~0.1 mm mesh tolerance: there
     # the cull follows the exact geometry (the oracle) and Bullet may report a hit.
     differ = culled != full
-    grazing = np.abs(full - oracle_scan(world, joints, step, cfg)) > 2e-3
+    grazing = np.abs(full - oracle_scan(world, joints, step, CFG)) > 2e-3
     assert np.all(grazing[differ]) and differ.mean() < 0.005
 
 
@@ -149,22 +135,3 @@ def test_noise_is_seeded():
     scene.close()
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
-
-
-
-@settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 10_000), m=st.integers(0, 127))
-def test_jib_frame_scan_is_the_world_scan_turned_by_the_slew(seed, m):
-    """At a slew of m columns, jib column j looks where world column j + m looks (culling included)."""
-    world, joints, step = random_scene(seed, n=14)
-    joints[0] = m * 2 * np.pi / CFG.lidar.columns
-    scans = {}
-    for frame in ("world", "jib"):
-        scene = Scene(world, with_frame(frame))
-        try:
-            scene.set_step(step)
-            scans[frame] = scene.scan(joints)
-        finally:
-            scene.close()
-    turned = np.roll(scans["world"], -m, axis=1)
-    assert np.mean(np.abs(scans["jib"] - turned) < 2e-3) > 0.995  # grazing rays may differ

@@ -21,7 +21,7 @@ from cranecli.world.actions import command
 from cranecli.world.config import EnvConfig
 from cranecli.world.geometry import box_box_distance
 from cranecli.world.kinematics import lidar_origin, load_centre
-from cranecli.world.lidar import heading, scan_points
+from cranecli.world.lidar import scan_points
 from cranecli.world.safety import LidarShield, box_clearance
 from cranecli.world.scene import Scene
 from toy import make_toy_env, toy_config
@@ -56,8 +56,7 @@ def test_scan_points_lie_on_the_obstacles(seed):
         scan = scene.scan(joints)
     finally:
         scene.close()
-    pts = scan_points(scan, lidar_origin(joints, CFG.crane, CFG.lidar.mount_height), CFG.lidar,
-                      heading(CFG.lidar, joints))
+    pts = scan_points(scan, lidar_origin(joints, CFG.crane, CFG.lidar.mount_height), CFG.lidar)
     assert len(pts) == int((scan < CFG.lidar.max_range - 1e-3).sum())
     if len(pts):
         d = box_box_distance(pts[:, None], np.zeros(3), world.centres_at(step)[None], world.half_extents[None])

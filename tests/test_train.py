@@ -95,7 +95,7 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tiny_
     (["--set", "epochs=many"], "expected int"),
     (["--set", "env.reward"], "KEY=VALUE"),
     (["--set", "env=1"], "is a group"),
-    (["--set", "net.lidar_sectors=7"], "must divide"),
+    (["--set", "net.lidar_sectors=16"], "removed"),
     (["--set", "gamma=1.5"], "gamma must lie"),
     (["--device", "tpu"], "device must be"),
 ])

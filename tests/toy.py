@@ -18,7 +18,7 @@ from cranecli.world.env import TowerCraneEnv
 from cranecli.world.generate import generate_tasks
 from cranecli.world.geometry import box_box_distance, ray_box_distance
 from cranecli.world.kinematics import lidar_origin, load_centre
-from cranecli.world.lidar import heading, ray_directions, rotate_z
+from cranecli.world.lidar import ray_directions
 from cranecli.world.model import World
 from cranecli.world.tasks import GeneratedTasks, StoredTasks
 
@@ -53,8 +53,7 @@ class AnalyticScene:
     def scan(self, joints: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         lid = self.cfg.lidar
         o = lidar_origin(np.asarray(joints), self.cfg.crane, lid.mount_height)
-        dirs = rotate_z(self.dirs, heading(lid, joints))
-        t = ray_box_distance(o + dirs * lid.min_range, dirs, self.world.centres_at(self.step_index),
+        t = ray_box_distance(o + self.dirs * lid.min_range, self.dirs, self.world.centres_at(self.step_index),
                              self.world.half_extents) + lid.min_range
         return np.minimum(t, lid.max_range).reshape(lid.rows, lid.columns).astype(np.float32)
 

@@ -33,9 +33,6 @@ class NetConfig:
     hidden: int = 256
     history: int = 3  # scans the LSTM sees (current and 2 before)
     vec_skip: bool = True  # newest state/goal features also bypass the LSTM to the heads
-    # Beyond the paper: the nearest obstacle in each of this many azimuth sectors (1 - min range
-    # over the sector's rays), joined to each frame's vector; 0 = off (the paper's inputs).
-    lidar_sectors: int = 0
     # Scales (in max steps) of the relative goal features (networks.goal_features). Adding 1 (the
     # speed that lands the last step) is an option: it cured the priority run's near-goal timeouts
     # but the near and none runs trained worse with it (README, departures).
@@ -43,6 +40,9 @@ class NetConfig:
     # LayerNorm before each hidden ReLU of the critic and actor heads (as RLPD and CrossQ use it to
     # keep TD targets from drifting); the encoder stays as the paper's.
     layer_norm: bool = False
+    # The nearest obstacle per azimuth sector as an extra input trained worse and is gone
+    # (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"lidar_sectors": 0}
 
 
 @dataclass(frozen=True)
@@ -136,9 +136,6 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     """The named profile with `overrides` (top-level fields; `her_strategy` sets her.strategy)."""
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}: choose one of {', '.join(PROFILES)}")
-    # The jib-frame scan (env.lidar.frame=jib) and the sector features (net.lidar_sectors=16) are
-    # options, off in every profile: together they lifted continuous TD3 but the hybrid agent
-    # stalled with them (README, departures).
     base = TrainConfig(profile=profile, policy_weights="target")
     if profile == "paper":
         base = replace(base, epochs=50, episodes_per_epoch=25, batch_size=256, updates_per_episode=40,
@@ -268,7 +265,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY, "net.layer_norm": ANY,
-    "net.lidar_sectors": Range(0, 4096), "net.goal_scales": Range(0, 1e6, lo_open=True),
+    "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
     "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,
     "teacher.enabled": ANY, "teacher.margin": Range(0, 100),
@@ -280,7 +277,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "env.lidar.vertical_fov": Range(0, math.pi, lo_open=True), "env.lidar.pitch": Range(-math.pi / 2, math.pi / 2),
     "env.lidar.min_range": NON_NEGATIVE, "env.lidar.max_range": Range(0, 1000, lo_open=True),
     "env.lidar.mount_height": Range(0, 100), "env.lidar.noise_std": Range(0, 100),
-    "env.lidar.ray_threads": Range(1, 256), "env.lidar.cull": ANY, "env.lidar.frame": ("world", "jib"),
+    "env.lidar.ray_threads": Range(1, 256), "env.lidar.cull": ANY,
     **{f"env.reward.{name}": NON_NEGATIVE for name in (
         "goal_bonus", "collision_penalty", "progress_weight", "energy_weight", "time_cost",
         "switch_penalty", "reverse_penalty", "stall_penalty")},
@@ -397,8 +394,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
          "env.crane.jib_height must lie above the highest hoisted load"),
         (lidar.max_range > lidar.min_range, "env.lidar.max_range must exceed env.lidar.min_range"),
         (lidar.rows * lidar.columns <= 262_144, "env.lidar.rows x env.lidar.columns must be at most 262144 rays"),
-        (cfg.net.lidar_sectors == 0 or lidar.columns % cfg.net.lidar_sectors == 0,
-         f"net.lidar_sectors must divide the lidar's {lidar.columns} columns"),
         (_conv_fits(cfg), f"net.kernels and net.strides do not fit the {lidar.rows} x {lidar.columns} "
                           "lidar scan: make them smaller or the scan larger"),
         (cfg.max_steps == cfg.env.max_steps, "max_steps and env.max_steps must be equal"),

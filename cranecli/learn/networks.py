@@ -173,26 +173,14 @@ class Encoder(nn.Module):
 
     def _build(self, cfg: NetConfig, trunk: nn.Module, rows: int, cols: int, vec_dim: int) -> None:
         self.trunk, self.rows, self.cols = trunk, rows, cols
-        self.sectors = cfg.lidar_sectors
-        if self.sectors and cols % self.sectors:
-            raise ValueError(f"lidar_sectors ({self.sectors}) must divide the lidar's {cols} columns")
-        vec_dim += self.sectors
         self.lstm = nn.LSTM(self.trunk.out_dim + vec_dim, cfg.lstm_hidden, batch_first=True)
         self.skip = cfg.vec_skip
         self.out_dim = cfg.lstm_hidden + (vec_dim if self.skip else 0)
         self._seen: dict[bytes, torch.Tensor] = {}  # acting: scan bytes -> its lidar gates
         self._seen_weights: tuple = ()
 
-    def sector_closeness(self, lidar: torch.Tensor) -> torch.Tensor:
-        """(B, H, rows * cols) -> (B, H, sectors): 1 - the shortest range in each azimuth sector."""
-        B, H = lidar.shape[:2]
-        per_column = lidar.view(B, H, self.rows, self.cols).amin(dim=2)
-        return 1.0 - per_column.view(B, H, self.sectors, self.cols // self.sectors).amin(dim=3)
-
     def forward(self, lidar: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
         B, H = lidar.shape[:2]
-        if self.sectors:
-            vec = torch.cat([vec, self.sector_closeness(lidar)], dim=-1)
         if B == 1 and not torch.is_grad_enabled() and lidar.device.type == "cpu":
             gates_in = self._acting_gates(lidar[0], vec[0])[None]
         else:

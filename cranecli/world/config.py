@@ -63,15 +63,9 @@ class LidarConfig:
     ray_threads: int = 1
     # Skip rays that cannot hit any box (exact same scan, see Lidar.candidate_rays).
     cull: bool = True
-    # Azimuth frame of the scan. "world": column 0 looks along +x whatever the jib does. "jib":
-    # column 0 looks radially outward along the jib and the columns advance with +slew, so the scan
-    # turns with the crane as a lidar fixed to the trolley does, and "ahead of the trolley" or
-    # "ahead of the slew" is always the same columns.
-    frame: str = "world"
-
-    def __post_init__(self):
-        if self.frame not in ("world", "jib"):
-            raise ValueError(f"lidar frame must be 'world' or 'jib', got {self.frame!r}")
+    # Column 0 looks along +x whatever the jib does. A scan turning with the jib trained worse and
+    # is gone (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"frame": "world"}
 
 
 @dataclass(frozen=True)

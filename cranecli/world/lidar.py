@@ -32,23 +32,7 @@ def ray_directions(cfg: LidarConfig) -> np.ndarray:
     return d.reshape(-1, 3)
 
 
-def heading(cfg: LidarConfig, joints: np.ndarray) -> float:
-    """The azimuth of the scan's column 0: the slew angle in the jib frame, 0 in the world frame."""
-    return float(joints[0]) if cfg.frame == "jib" else 0.0
-
-
-def rotate_z(dirs: np.ndarray, angle: float) -> np.ndarray:
-    """(N, 3) directions turned by `angle` about the vertical axis."""
-    if angle == 0.0:
-        return dirs
-    c, s = np.cos(angle), np.sin(angle)
-    out = dirs.copy()
-    out[:, 0] = c * dirs[:, 0] - s * dirs[:, 1]
-    out[:, 1] = s * dirs[:, 0] + c * dirs[:, 1]
-    return out
-
-
-def scan_points(scan: np.ndarray, origin: np.ndarray, cfg: LidarConfig, heading: float = 0.0,
+def scan_points(scan: np.ndarray, origin: np.ndarray, cfg: LidarConfig,
                 dirs: np.ndarray | None = None) -> np.ndarray:
     """(N, 3) world points of the returns of a scan (metres, (rows, cols)) cast from `origin`.
 
@@ -59,7 +43,7 @@ def scan_points(scan: np.ndarray, origin: np.ndarray, cfg: LidarConfig, heading:
     dist = np.asarray(scan, dtype=np.float64).ravel()
     hit = dist < cfg.max_range - 1e-3
     fan = ray_directions(cfg) if dirs is None else dirs
-    return np.asarray(origin, dtype=np.float64) + rotate_z(fan[hit], heading) * dist[hit, None]
+    return np.asarray(origin, dtype=np.float64) + fan[hit] * dist[hit, None]
 
 
 class Lidar:
@@ -75,7 +59,7 @@ class Lidar:
         self._az, self._el = azimuths(cfg), elevations(cfg)
 
     def candidate_rays(self, origin: np.ndarray, centres: np.ndarray,
-                       half_extents: np.ndarray, heading: float = 0.0) -> np.ndarray:
+                       half_extents: np.ndarray) -> np.ndarray:
         """(rows * cols,) mask of rays that may hit a box: a conservative cull before Bullet.
 
         Each box within range covers an azimuth interval (the angular span of its footprint seen
@@ -105,18 +89,17 @@ class Lidar:
         ang = np.angle(np.exp(1j * (np.arctan2(cy, cx) - c_ang[:, None])))
         a_lo, a_hi = ang.min(axis=1) - 1e-6, ang.max(axis=1) + 1e-6
         above = d_near <= 1e-9  # the lidar is over the footprint: every azimuth
-        diff = np.angle(np.exp(1j * (self._az[None, :] + heading - c_ang[:, None])))
+        diff = np.angle(np.exp(1j * (self._az[None, :] - c_ang[:, None])))
         cols = ((diff >= a_lo[:, None]) & (diff <= a_hi[:, None])) | above[:, None]
         mask = (rows[:, :, None] & cols[:, None, :]).any(axis=0)
         return mask.ravel()
 
     def scan(self, origin: np.ndarray, rng: np.random.Generator | None = None,
-             boxes: tuple[np.ndarray, np.ndarray] | None = None, heading: float = 0.0) -> np.ndarray:
+             boxes: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """(rows, cols) float32 distances in metres from `origin`; seeded Gaussian noise if set.
 
-        Column 0 looks along azimuth `heading` (see `heading()`). With `boxes` (centres, half extents
-        of the obstacles now), rays that cannot hit are culled before the Bullet cast (see
-        `candidate_rays`); without, every ray is cast.
+        Column 0 looks along +x. With `boxes` (centres, half extents of the obstacles now), rays that
+        cannot hit are culled before the Bullet cast (see `candidate_rays`); without, every ray is cast.
         """
         o = np.asarray(origin, dtype=np.float64)
         dist = np.full(self.dirs.shape[0], self.cfg.max_range)
@@ -124,10 +107,9 @@ class Lidar:
             idx = None
             near, far = self._near, self._far
         else:
-            idx = np.flatnonzero(self.candidate_rays(o, *boxes, heading=heading))
+            idx = np.flatnonzero(self.candidate_rays(o, *boxes))
             near, far = self._near[idx], self._far[idx]
-        # Only the rays actually cast are turned (none at heading 0: rotate_z returns its input).
-        near, far = o + rotate_z(near, heading), o + rotate_z(far, heading)
+        near, far = o + near, o + far
         if idx is None or idx.size:
             res = self.client.rayTestBatch(near, far, collisionFilterMask=RAY_GROUP,
                                            numThreads=self.cfg.ray_threads)

@@ -16,7 +16,7 @@ from .config import EnvConfig
 from .actions import command
 from .geometry import box_box_distance
 from .kinematics import clip_joints, lidar_origin, load_centre
-from .lidar import heading, ray_directions, scan_points
+from .lidar import ray_directions, scan_points
 
 
 def box_clearance(points: np.ndarray, centres: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -48,7 +48,7 @@ class LidarShield:
         joints = np.asarray(joints, dtype=np.float64)
         crane = self.cfg.crane
         origin = lidar_origin(joints, crane, self.cfg.lidar.mount_height)
-        pts = scan_points(scan, origin, self.cfg.lidar, heading(self.cfg.lidar, joints), self._dirs)
+        pts = scan_points(scan, origin, self.cfg.lidar, self._dirs)
         deltas = np.stack([command(action_mode, a, self.cfg).delta for a in actions])
         ends = clip_joints(joints + deltas, crane)
         mids = joints + 0.5 * (ends - joints)

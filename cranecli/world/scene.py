@@ -17,7 +17,7 @@ import numpy as np
 
 from .config import EnvConfig
 from .kinematics import lidar_origin, load_centre
-from .lidar import RAY_GROUP, Lidar, heading
+from .lidar import RAY_GROUP, Lidar
 from .model import World
 
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -130,7 +130,7 @@ class Scene:
         """Lidar distances (rows, cols) in metres from above the load at `joints`."""
         origin = lidar_origin(np.asarray(joints), self.cfg.crane, self.cfg.lidar.mount_height)
         boxes = (self.world.centres_at(self.step_index), self.world.half_extents) if self.cfg.lidar.cull else None
-        return self.lidar.scan(origin, rng, boxes, heading=heading(self.cfg.lidar, joints))
+        return self.lidar.scan(origin, rng, boxes)
 
     def clearance(self) -> float:
         """Smallest distance from the load (placed by set_load) to any obstacle, capped at the horizon."""
