@@ -211,3 +211,28 @@ def test_layer_norm_heads_equal_the_reference_and_normalise(algo):
         assert out_fast[k] == pytest.approx(out_ref[k], rel=1e-4, abs=1e-6), k
     g_fast, g_ref = _grads(fast), _grads(ref)
     assert not [k for k in g_ref if not _close(g_fast[k], g_ref[k])]
+
+
+def test_smoke_residual_trunk_trains_at_one_thread():
+    """The smoke profile's Dueling-DQN trunk (4 stem channels), one torch thread, forward and backward.
+
+    A strided 1x1 conv's channels_last backward with 4 input channels corrupted the heap in oneDNN
+    (glibc aborted the process), so the projection skip is a matmul; run in a child process so that a
+    regression fails this test instead of killing the test run.
+    """
+    import subprocess
+    import sys
+    code = (
+        "import torch\n"
+        "torch.set_num_threads(1)\n"
+        "from cranecli.learn.config import profile_config\n"
+        "from cranecli.learn.dueling_dqn import ResidualTrunk\n"
+        "cfg = profile_config('smoke', algo='dueling-dqn')\n"
+        "t = ResidualTrunk(cfg.net, cfg.env.lidar.rows, cfg.env.lidar.columns)\n"
+        "assert cfg.net.channels[0] == 4\n"
+        "for n in (2, 64, 128):\n"
+        "    for _ in range(10):\n"
+        "        t(torch.rand(n, cfg.env.lidar.rows * cfg.env.lidar.columns)).sum().backward()\n"
+        "print('trained')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "trained" in done.stdout, done.stderr[-2000:]

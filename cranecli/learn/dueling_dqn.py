@@ -59,8 +59,20 @@ class ResidualBlock(nn.Module):
         """x (N, azimuth, rows, C), 'same' padding circular in azimuth (networks.conv_circular)."""
         y = F.relu(conv_circular(self.conv1, x))
         y = conv_circular(self.conv2, y)
-        skip = x if isinstance(self.proj, nn.Identity) else self.proj(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
-        return F.relu(y + skip)
+        return F.relu(y + self.skip(x))
+
+    def skip(self, x: torch.Tensor) -> torch.Tensor:
+        """The strided 1x1 projection as what it is, a subsample and a product over channels.
+
+        The same values as self.proj on the NCHW view. oneDNN's channels_last backward of a strided 1x1
+        conv corrupts the heap with 4 input channels on torch 2.13 (the smoke profile's networks at one
+        thread aborted with "corrupted size vs. prev_size"); a matmul has no such case.
+        """
+        if isinstance(self.proj, nn.Identity):
+            return x
+        sa, sr = self.proj.stride
+        w = self.proj.weight.view(self.proj.out_channels, self.proj.in_channels)
+        return F.linear(x[:, ::sa, ::sr, :], w, self.proj.bias)
 
 
 class ResidualTrunk(nn.Module):
