@@ -4,10 +4,11 @@ critic value beats it by more than a margin (hysteresis on the operation choice)
 A user planner for `crane eval --planner module:factory` (examples/README.md); the policy folder and
 the margin come from the environment, as the factory takes no arguments:
 
-    CRANE_HOLD_POLICY=runs/NAME CRANE_HOLD_MARGIN=0.3 PYTHONPATH=. \
-        crane eval --planner examples.hold_planner:planner --worlds data/worlds/val --trials 60 \
+    CRANE_HOLD_POLICY=runs/NAME CRANE_HOLD_MARGIN=0.3 PYTHONPATH=. \\
+        crane eval --planner examples.hold_planner:planner --worlds data/worlds/val --trials 60 \\
         --run-name runs/NAME-hold0.3
 
+It is crane's LearnedPlanner (scan history, Planner protocol) with its decision replaced.
 Measured on the validation worlds (docs/experiments.md): the margin cut switches but cost success.
 """
 
@@ -18,33 +19,25 @@ from typing import Any
 
 import numpy as np
 
-from cranecli.learn.history import History
-from cranecli.learn.policy import load_agent
+from cranecli.learn.policy import LearnedPlanner, load_agent
 
 
-class HoldPlanner:
-    action_mode = "hybrid"
-
+class HoldPlanner(LearnedPlanner):
     def __init__(self, run: str, margin: float):
-        self.agent, meta = load_agent(run)
-        if self.agent.action_mode != "hybrid":
-            raise ValueError(f"{run} holds a {self.agent.action_mode} policy; the hold rule is for hybrid ones")
+        agent, meta = load_agent(run)
+        if agent.action_mode != "hybrid":
+            raise ValueError(f"{run} holds a {agent.action_mode} policy; the hold rule is for hybrid ones")
         self.margin = float(margin)
-        self.name = f"{self.agent.name}+hold{self.margin:g}"
-        self.config = {**meta["config"], "hold_margin": self.margin, "policy": run}
-        lidar = self.agent.cfg.env.lidar
-        self.history = History(self.agent.cfg.net.history, lidar.rows * lidar.columns)
+        super().__init__(agent, {**meta, "config": {**meta["config"], "hold_margin": self.margin, "policy": run}})
+        self.name = f"{agent.name}+hold{self.margin:g}"
 
     def reset(self, env: Any, obs: dict) -> None:
-        self.history.reset(obs)
-        self.started, self.prev = False, None
+        super().reset(env, obs)
+        self.prev = None
 
-    def act(self, obs: dict):
-        if self.started:
-            self.history.push(obs)
-        self.started = True
+    def decide(self, lidar, state, achieved, goal):
         # tier 0 of the candidates: each operation at the actor's speeds, scored by Q1_k
-        actions, scores, tiers = self.agent.candidates(*self.history.window())
+        actions, scores, _ = self.agent.candidates(lidar, state, achieved, goal)
         q = np.array(scores[:3], dtype=np.float64)
         if self.prev is not None:
             q[self.prev] += self.margin

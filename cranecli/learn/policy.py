@@ -152,10 +152,14 @@ class LearnedPlanner:
         if self._started:
             self.history.push(obs)
         self._started = True
+        return self.decide(*self.history.window())
+
+    def decide(self, lidar, state, achieved, goal) -> Any:
+        """The action for this history window: the greedy one, or the shield's pick among the
+        candidates. A planner built on a trained agent overrides this alone (examples/hold_planner.py)."""
         if self.shield is None:
-            action, _ = self.agent.act(*self.history.window(), explore=False, rng=self._rng)
+            action, _ = self.agent.act(lidar, state, achieved, goal, explore=False, rng=self._rng)
             return action
-        lidar, state, achieved, goal = self.history.window()
         actions, scores, tiers = self.agent.candidates(lidar, state, achieved, goal)
         greedy = int(np.flatnonzero(tiers == 0)[np.argmax(scores[tiers == 0])])
         scan = lidar[-1].reshape(self._scan_shape) * self._max_range
