@@ -150,15 +150,19 @@ def test_memory_is_one_uint8_frame_per_step():
     assert 2048 <= rb.bytes_per_step() < 2048 + 100
 
 
+def assert_round_trip(rb: EpisodeReplay, fresh: EpisodeReplay, tmp_path) -> None:
+    """rb saved to an .npz and loaded into `fresh` samples the same minibatches."""
+    np.savez(tmp_path / "r.npz", **rb.state_dict())
+    with np.load(tmp_path / "r.npz") as z:
+        fresh.load_state_dict({k: z[k] for k in z.files})
+    fresh.rng.bit_generator.state = rb.rng.bit_generator.state
+    a, b = rb.sample(64), fresh.sample(64)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+
+
 def test_state_round_trip(tmp_path):
     rb = make_replay("priority", cap=100)
     for tag in range(6):
         rb.add(straight_episode(T=20, tag=tag))
-    np.savez(tmp_path / "r.npz", **rb.state_dict())
-    rb2 = make_replay("priority", cap=100)
-    with np.load(tmp_path / "r.npz") as z:
-        rb2.load_state_dict({k: z[k] for k in z.files})
-    rb2.rng.bit_generator.state = rb.rng.bit_generator.state
-    a, b = rb.sample(64), rb2.sample(64)
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k])
+    assert_round_trip(rb, make_replay("priority", cap=100), tmp_path)

@@ -17,7 +17,7 @@ from cranecli.learn.trainer import Trainer
 from cranecli.world.config import EnvConfig
 from toy import make_toy_env, toy_config
 
-from test_replay import RCFG, frame_of, make_replay, straight_episode
+from test_replay import RCFG, assert_round_trip, frame_of, make_replay, straight_episode
 from test_shield import wall_scene
 
 REFUSED = np.array([2, 9, -1, 0.5], np.float32)  # a marker no episode step holds
@@ -56,14 +56,7 @@ def test_refused_actions_leave_with_their_episode_and_survive_a_round_trip(tmp_p
     is_ref = (b["action"] == REFUSED).all(axis=1)
     frames, tags = frame_of(b["obs_lidar"][:, -1])
     assert set(zip(tags[is_ref], frames[is_ref])) == {(3, 3), (4, 4)}
-    np.savez(tmp_path / "r.npz", **rb.state_dict())
-    rb2 = make_replay("none", cap=50)
-    with np.load(tmp_path / "r.npz") as z:
-        rb2.load_state_dict({k: z[k] for k in z.files})
-    rb2.rng.bit_generator.state = rb.rng.bit_generator.state
-    x, y = rb.sample(64), rb2.sample(64)
-    for k in x:
-        np.testing.assert_array_equal(x[k], y[k])
+    assert_round_trip(rb, make_replay("none", cap=50), tmp_path)
 
 
 def test_a_refused_step_outside_its_episode_is_an_error():
