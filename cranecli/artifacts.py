@@ -51,6 +51,26 @@ def write_json(path: str | os.PathLike, data: Any) -> None:
 # the state from the names alone and finish the swap (the new folder is whole once it is `.new`).
 
 
+def read_json_object(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON object stored at `path`, or ValueError whose message says why not, to follow the
+    file's name: "is not readable JSON (...)" or "is not a JSON object"."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"is not readable JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError("is not a JSON object")
+    return data
+
+
+def json_object_or_none(path: str | os.PathLike) -> dict[str, Any] | None:
+    """read_json_object for what is optional to a report: None where it is missing or not an object."""
+    try:
+        return read_json_object(path)
+    except ValueError:
+        return None
+
+
 def _temp_prefix(path: Path) -> str:
     # The writer's PID in the name: a later run can tell a dead writer's half folder from a live one's.
     return f".{path.name}.{os.getpid()}.tmp-"

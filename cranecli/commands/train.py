@@ -12,16 +12,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from .console import console, note, user_errors
-from ..artifacts import folder_lock
+from ..artifacts import folder_lock, read_json_object
 from ..errors import CraneError
 
 
 def recorded_eval_worlds(run_dir: Path) -> Optional[Path]:
-    import json
-
     try:
-        rec = json.loads((run_dir / "config.json").read_text()).get("eval_worlds")
-    except (OSError, ValueError, AttributeError):
+        rec = read_json_object(run_dir / "config.json").get("eval_worlds")
+    except ValueError:
         raise CraneError(f"nothing to resume at {run_dir}: its config.json is missing or unreadable "
                          "(run without --resume to start)") from None
     return Path(rec["path"]) if isinstance(rec, dict) and rec.get("path") else None

@@ -13,6 +13,7 @@ it). Runs evaluated on different world sets or protocols are refused: their lift
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -23,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from ..artifacts import atomic_dir, sha256_file
+from ..artifacts import atomic_dir, json_object_or_none, read_json_object, sha256_file
 from ..errors import CraneError
 from .metrics import COMPARED, drive_events, show
 from .runner import PATHS_FILE, SUMMARY_FILE, TRIALS_FILE, natural_key
@@ -107,20 +108,17 @@ class RunEval:
 
     def config(self) -> dict[str, Any] | None:
         """The run's training config (config.json's `config`), or None for a built-in planner."""
-        try:
-            conf = json.loads((self.run_dir / "config.json").read_text())
-        except (OSError, ValueError):
-            return None
-        if isinstance(conf, dict) and isinstance(conf.get("config"), dict):
-            return conf["config"]
-        return None
+        conf = self.run_config
+        return conf["config"] if isinstance(conf.get("config"), dict) else None
 
     def train_worlds(self) -> str | None:
-        try:
-            conf = json.loads((self.run_dir / "config.json").read_text())
-            return str((conf.get("train_worlds") or {}).get("digest"))
-        except (OSError, ValueError, AttributeError):
-            return None
+        worlds = self.run_config.get("train_worlds")
+        return str(worlds.get("digest")) if isinstance(worlds, dict) else None
+
+    @functools.cached_property
+    def run_config(self) -> dict[str, Any]:
+        """The run's config.json, read once ({} for a built-in planner or an unreadable file)."""
+        return json_object_or_none(self.run_dir / "config.json") or {}
 
     def paths(self) -> pd.DataFrame | None:
         """The first world set's paths.parquet, with the `world_set` column."""
@@ -135,9 +133,10 @@ class RunEval:
 def _read_eval_folder(ev: Path, run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame]:
     """summary.json and trials.parquet of one eval folder, verified against the recorded sha256."""
     try:
-        summary = json.loads((ev / SUMMARY_FILE).read_text())
-        if not isinstance(summary, dict):
-            raise ValueError("summary.json is not an object")
+        try:
+            summary = read_json_object(ev / SUMMARY_FILE)
+        except ValueError as e:
+            raise ValueError(f"{SUMMARY_FILE} {e}") from None
         recorded = (summary.get("files") or {}).get(TRIALS_FILE)
         if recorded is not None and sha256_file(ev / TRIALS_FILE) != recorded:
             raise CraneError(f"{ev / TRIALS_FILE} is not the file `crane eval` wrote (its sha256 "
@@ -555,13 +554,10 @@ def _metric_groups(df: pd.DataFrame) -> dict[str, pd.DataFrame]:
 
 def _her_label(run_dir: Path) -> str:
     """The run's HER strategy from its config.json, if it records one (Fig. 5 is by strategy)."""
-    try:
-        conf = json.loads((run_dir / "config.json").read_text())
-    except (OSError, ValueError):
-        return ""
-    if isinstance(conf, dict) and isinstance(conf.get("config"), dict):  # crane train's config.json
+    conf = json_object_or_none(run_dir / "config.json") or {}
+    if isinstance(conf.get("config"), dict):  # crane train's config.json
         conf = conf["config"]
-    her = conf.get("her") if isinstance(conf, dict) else None
+    her = conf.get("her")
     if isinstance(her, dict):
         her = her.get("strategy")
     return f" (HER {her})" if isinstance(her, str) else ""
@@ -576,11 +572,12 @@ def _read_parquet(path: Path) -> pd.DataFrame | None:
 
 def _held_out_name(run_dir: Path, evals: pd.DataFrame | None = None) -> str:
     """What the per-epoch evaluation of a run ran on, in words (`validation worlds, 60 lifts`)."""
-    try:
-        conf = json.loads((run_dir / "config.json").read_text())
-        where = Path(str((conf.get("eval_worlds") or {}).get("path", "")))
+    conf = json_object_or_none(run_dir / "config.json")
+    worlds = conf.get("eval_worlds") if conf else None
+    if isinstance(worlds, dict):
+        where = Path(str(worlds.get("path", "")))
         name = "validation worlds" if where.name == "val" else f"{where.name or '?'} worlds"
-    except (OSError, ValueError, AttributeError):
+    else:
         name = "held-out worlds"
     if evals is not None and "eval_trials" in evals and evals["eval_trials"].notna().any():
         name += f", {int(evals['eval_trials'].median())} lifts"

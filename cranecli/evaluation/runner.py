@@ -33,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
-from ..artifacts import atomic_dir, recover_dir, sha256_file
+from ..artifacts import atomic_dir, json_object_or_none, recover_dir, sha256_file
 from ..errors import CraneError
 from ..world.actions import ACTION_MODES
 from ..world.config import EnvConfig, from_dict, to_dict
@@ -673,11 +673,8 @@ def check_replace(plan: "EvalPlan", force: bool) -> None:
     recover_dir(out)
     if force or not out.exists():
         return
-    try:
-        old = json.loads((out / SUMMARY_FILE).read_text())
-    except (OSError, ValueError):
-        old = None
-    if not isinstance(old, dict):
+    old = json_object_or_none(out / SUMMARY_FILE)
+    if old is None:
         raise CraneError(f"{out} exists but holds no readable evaluation: move it away or pass --force")
     new, was = _identity(plan), _identity_of_summary(old)
     diff = [k for k in new if new[k] != was.get(k)]

@@ -15,7 +15,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from .. import __version__
-from ..artifacts import atomic_path, write_json
+from ..artifacts import atomic_path, json_object_or_none, read_json_object, write_json
 from ..world.config import RetiredSetting, without_retired
 from ..world.safety import LidarShield
 from .agents import make_agent
@@ -62,10 +62,7 @@ def check_run_options(run_dir: str | Path) -> None:
     """RetiredSetting (one sentence) when the run folder's config.json trained with an option crane
     no longer has; any other trouble with config.json is left to the policy file's own checks."""
     path = Path(run_dir) / "config.json"
-    try:
-        data = json.loads(path.read_text())["config"]
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
-        return
+    data = (json_object_or_none(path) or {}).get("config")
     if isinstance(data, dict):
         try:
             without_retired(TrainConfig, data)
@@ -102,11 +99,9 @@ def read_policy_meta(directory: Path) -> tuple[dict[str, Any], TrainConfig]:
     """policy.json checked field by field: format, algo, weights and a config that validates."""
     where = directory / "policy.json"
     try:
-        meta = json.loads(where.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise PolicyFileError(f"policy at {directory} is unreadable (policy.json: {e})") from None
-    if not isinstance(meta, dict):
-        raise PolicyFileError(f"policy at {directory} is unreadable (policy.json is not an object)")
+        meta = read_json_object(where)
+    except ValueError as e:
+        raise PolicyFileError(f"policy at {directory} is unreadable (policy.json {e})") from None
     if meta.get("format_version") != FORMAT_VERSION:
         raise PolicyFileError(f"policy at {directory} has format {meta.get('format_version')!r}, "
                               f"this crane reads {FORMAT_VERSION}")

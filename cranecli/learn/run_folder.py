@@ -10,7 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
-from ..artifacts import LOCK_FILE, recover_dir
+from ..artifacts import LOCK_FILE, read_json_object, recover_dir
 from ..errors import CraneError
 from ..world.storage import load_set
 from .config import TrainConfig, load_config
@@ -70,14 +70,12 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     """config.json of a run, checked: an object with a valid config and the world sets it read."""
     path = run_dir / "config.json"
     try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise CraneError(f"{path} is missing or unreadable ({e}): the run cannot be resumed; "
+        meta = read_json_object(path)
+    except ValueError as e:
+        raise CraneError(f"{path} is missing or unreadable (it {e}): the run cannot be resumed; "
                          "start over with --force") from None
     problem = None
-    if not isinstance(meta, dict):
-        problem = "it is not a JSON object"
-    elif not isinstance(meta.get("train_worlds"), dict) or not isinstance(meta["train_worlds"].get("digest"), str):
+    if not isinstance(meta.get("train_worlds"), dict) or not isinstance(meta["train_worlds"].get("digest"), str):
         problem = "it lacks train_worlds.digest"
     else:
         try:

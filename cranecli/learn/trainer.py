@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 import torch
 
 from .. import __version__
-from ..artifacts import atomic_dir, atomic_path, write_json
+from ..artifacts import atomic_dir, atomic_path, read_json_object, write_json
 from ..world.env import TowerCraneEnv
 from ..world.episode import play
 from ..world.reward import is_success, reward as reward_fn
@@ -428,11 +428,9 @@ STATE_FIELDS = {"episode": int, "epoch": int, "wall": (int, float), "best_eval":
 def read_checkpoint_state(path: Path) -> dict[str, Any]:
     """checkpoints/last/state.json checked field by field, or ValueError saying which is wrong."""
     try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ValueError(f"{path} is not readable JSON ({e})") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path} is not a JSON object")
+        meta = read_json_object(path)
+    except ValueError as e:
+        raise ValueError(f"{path} {e}") from None
     if meta.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path} has checkpoint version {meta.get('version')!r}, not {CHECKPOINT_VERSION}")
     for name, kind in STATE_FIELDS.items():

@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import __version__
-from ..artifacts import atomic_dir, recover_dir, sha256_file
+from ..artifacts import atomic_dir, read_json_object, recover_dir, sha256_file
 from ..errors import CraneError
 from . import kinematics
 from .model import Task, World
@@ -180,11 +180,9 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
     if not path.is_dir() or not mpath.is_file():
         raise CraneError(f"no worlds at {path}: run `crane gen-worlds` first")
     try:
-        manifest = json.loads(mpath.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise _corrupt(path, f"{MANIFEST_FILE} is not readable JSON: {e}") from None
-    if not isinstance(manifest, dict):
-        raise _corrupt(path, f"{MANIFEST_FILE} is not a JSON object")
+        manifest = read_json_object(mpath)
+    except ValueError as e:
+        raise _corrupt(path, f"{MANIFEST_FILE} {e}") from None
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
         raise CraneError(
