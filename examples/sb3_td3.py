@@ -42,8 +42,6 @@ def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from cranecli.learn.sb3 import CraneFeatures, extractor_kwargs, small_last_layer
-
     class StopAfterEpisodes(BaseCallback):
         def __init__(self, n: int):
             super().__init__()
@@ -62,13 +60,7 @@ def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
                 # update of 256 per step, costs 5-8x the updates for the same episodes)
                 train_freq=(1, "episode"), gradient_steps=20,
                 learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
-                # crane's observation handling: the lidar through its conv trunk, the goal relative
-                # to the load (cranecli/learn/sb3.py); the flat default learned a constant action
-                policy_kwargs=dict(net_arch=[256, 256], features_extractor_class=CraneFeatures,
-                                   features_extractor_kwargs=extractor_kwargs(env)),
-                seed=seed, device="cpu", verbose=0)
-    small_last_layer(model.actor)  # as crane's agents: the actor's tanh starts unsaturated
-    model.actor_target.load_state_dict(model.actor.state_dict())
+                policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
     t0 = time.perf_counter()
     stop = StopAfterEpisodes(episodes)
     model.learn(total_timesteps=episodes * 150, callback=stop)
