@@ -60,20 +60,6 @@ class HERConfig:
 
 
 @dataclass(frozen=True)
-class TeacherConfig:
-    """Beyond the paper: the lidar shield (world/safety.py) as a teacher while training.
-
-    A training action that the shield predicts brings the load within safety_distance + margin is
-    not executed: the shield's choice is, and the refused action is stored beside the episode as a
-    collision (reward -collision_penalty, terminal), so the critic learns what the shield knows
-    without the episode ending. Acting and evaluation stay the plain policy.
-    """
-
-    enabled: bool = False
-    margin: float = 0.5
-
-
-@dataclass(frozen=True)
 class TrainConfig:
     algo: str = "hybrid-td3"
     profile: str = "default"
@@ -114,10 +100,10 @@ class TrainConfig:
     torch_threads: int = 2
     # Uniform speeds on epsilon steps and a penalty on the actor's pre-tanh activation both trained
     # worse and are gone (docs/experiments.md).
-    RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0}
+    RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0,
+                                         "teacher": {"enabled": False, "margin": 0.5}}
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)
-    teacher: TeacherConfig = field(default_factory=TeacherConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
 
     def to_dict(self) -> dict[str, Any]:
@@ -268,7 +254,6 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
     "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,
-    "teacher.enabled": ANY, "teacher.margin": Range(0, 100),
     "env.crane.slew_range": Range(-2 * math.pi, 2 * math.pi), "env.crane.trolley_range": Range(0, 1000),
     "env.crane.hoist_range": Range(0, 1000), "env.crane.max_step": Range(0, 100, lo_open=True),
     "env.crane.discrete_step": Range(0, 100, lo_open=True),

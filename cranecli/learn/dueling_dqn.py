@@ -158,10 +158,6 @@ class DuelingDQN:
         q = self.q(self.encoder(lid, vec))[0].cpu().numpy()
         return list(range(N_ACTIONS)), q, np.zeros(N_ACTIONS, dtype=int)
 
-    def stored(self, action) -> np.ndarray:
-        """The replay's form of an env action: its index."""
-        return np.array([action], dtype=np.float32)
-
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(N_ACTIONS))
         return k, np.array([k], dtype=np.float32)

@@ -85,11 +85,6 @@ class HybridTD3:
         actions = [(k, xs) for k in range(3)] + [(k, -xs) for k in range(3)]
         return actions, np.concatenate([q[0], q[1]]), np.repeat([0, 1], 3)
 
-    def stored(self, action) -> np.ndarray:
-        """The replay's form of an env action (k, x): [k, x_0, x_1, x_2]."""
-        k, x = action
-        return np.array([k, *np.asarray(x, dtype=np.float32)], dtype=np.float32)
-
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(3))
         x = self.speed_map(torch.as_tensor(rng.uniform(-1, 1, 3), dtype=torch.float32)).numpy().astype(np.float32)

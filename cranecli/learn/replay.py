@@ -15,17 +15,11 @@ and recomputes the goal-dependent part with one batched `compute_reward`. Strate
             `switch_epoch` epochs, then 0.3.
 Timeouts are not terminal: a return that reaches the end of an episode without a collision or a
 success bootstraps from the last observation.
-
-Refused actions (TeacherConfig, beyond the paper): an episode may carry actions the shield refused
-at some of its steps. Each is stored as one more transition from that step's observation (its window
-is the episode's), sampled uniformly with the rest: reward -collision_penalty (the reward function's
-collision branch), terminal, the goal relabelled as for any transition of the episode. They leave
-the buffer with their episode.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -47,8 +41,6 @@ class Episode:
     action: np.ndarray  # (T, A) the stored action representation
     collision: np.ndarray  # (T,) bool
     cost: np.ndarray  # (T,) goal-independent reward part (a cost)
-    refused_step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (K,)
-    refused_action: np.ndarray | None = None  # (K, A): actions the shield refused at those steps
 
 
 def quantise(lidar: np.ndarray) -> np.ndarray:
@@ -78,10 +70,6 @@ class EpisodeReplay:
         self.ep_start = np.zeros(0, dtype=np.int64)  # slot of frame 0
         self.ep_len = np.zeros(0, dtype=np.int64)  # T (transitions)
         self.ep_goal = np.zeros((0, 3), dtype=np.float32)
-        # Refused actions: the start slot of their episode, the step within it, the action.
-        self.ref_start = np.zeros(0, dtype=np.int64)
-        self.ref_step = np.zeros(0, dtype=np.int64)
-        self.ref_action = np.zeros((0, action_dim), dtype=np.float32)
         self.head = 0  # next free slot
         self.wrapped = False
         self.rng = np.random.default_rng(seed)
@@ -91,10 +79,6 @@ class EpisodeReplay:
     @property
     def n_transitions(self) -> int:
         return int(self.ep_len.sum())
-
-    @property
-    def n_refused(self) -> int:
-        return int(self.ref_step.size)
 
     @property
     def n_episodes(self) -> int:
@@ -121,13 +105,6 @@ class EpisodeReplay:
         self.ep_start = np.append(self.ep_start, self.head)
         self.ep_len = np.append(self.ep_len, T)
         self.ep_goal = np.vstack([self.ep_goal, np.asarray(ep.goal, dtype=np.float32)[None]])
-        steps = np.asarray(ep.refused_step, dtype=np.int64)
-        if steps.size:
-            if steps.min() < 0 or steps.max() >= T:
-                raise ValueError("a refused action's step lies outside its episode")
-            self.ref_start = np.append(self.ref_start, np.full(steps.size, self.head))
-            self.ref_step = np.append(self.ref_step, steps)
-            self.ref_action = np.vstack([self.ref_action, np.asarray(ep.refused_action, np.float32)])
         self.wrapped = self.wrapped or self.head + n >= self.cap
         self.head = int((self.head + n) % self.cap)
 
@@ -146,9 +123,6 @@ class EpisodeReplay:
         hits = prefix[self.ep_start + self.ep_len + 1] - prefix[self.ep_start]
         keep = hits == 0
         self.ep_start, self.ep_len, self.ep_goal = self.ep_start[keep], self.ep_len[keep], self.ep_goal[keep]
-        alive = np.isin(self.ref_start, self.ep_start)  # before the new episode takes its slot
-        self.ref_start, self.ref_step = self.ref_start[alive], self.ref_step[alive]
-        self.ref_action = self.ref_action[alive]
 
     # ------------------------------------------------------------------ sampling
     def _near_prob(self) -> float:
@@ -179,16 +153,9 @@ class EpisodeReplay:
             raise ValueError("replay is empty")
         rng = self.rng
         cum = np.cumsum(self.ep_len)
-        pick = rng.integers(0, cum[-1] + self.n_refused, size=batch)
-        refused = pick >= cum[-1]  # uniform over episode steps and refused actions together
-        r_i = pick[refused] - cum[-1]
-        pick = np.where(refused, 0, pick)
+        pick = rng.integers(0, cum[-1], size=batch)
         e = np.searchsorted(cum, pick, side="right")
         t = pick - (cum[e] - self.ep_len[e])  # step within its episode, uniform over transitions
-        if refused.any():
-            order = np.argsort(self.ep_start)  # ring order: starts are not sorted once it wraps
-            e[refused] = order[np.searchsorted(self.ep_start[order], self.ref_start[r_i])]
-            t[refused] = self.ref_step[r_i]
         T, start = self.ep_len[e], self.ep_start[e]
         goal = self.ep_goal[e].copy()
         relabel = np.zeros(batch, dtype=bool)
@@ -216,14 +183,6 @@ class EpisodeReplay:
         m = use.sum(axis=1)  # steps summed (>= 1)
         terminal = (done & use).any(axis=1)
         discount = np.where(terminal, 0.0, self.gamma ** m)
-        action = self.action[(start + t) % self.cap]
-        if refused.any():  # a refused action ends in a collision where it was refused
-            s_t = (start[refused] + t[refused]) % self.cap
-            a_t = self.achieved[s_t]
-            ret[refused] = self.reward_fn(a_t, goal[refused], a_t, np.ones(s_t.size, dtype=bool),
-                                          np.zeros(s_t.size, dtype=np.float32))
-            discount[refused], m[refused] = 0.0, 0
-            action[refused] = self.ref_action[r_i]
 
         obs_frame = t
         next_frame = t + m
@@ -231,7 +190,7 @@ class EpisodeReplay:
             **self._window(start, obs_frame, "obs_"),
             **self._window(start, next_frame, "next_"),
             "goal": goal,
-            "action": action,
+            "action": self.action[(start + t) % self.cap],
             "reward": ret.astype(np.float32),
             "discount": discount.astype(np.float32),
             "relabelled": relabel,
@@ -253,7 +212,6 @@ class EpisodeReplay:
             "lidar": self.lidar[:used], "state": self.state[:used], "achieved": self.achieved[:used],
             "action": self.action[:used], "collision": self.collision[:used], "cost": self.cost[:used],
             "ep_start": self.ep_start, "ep_len": self.ep_len, "ep_goal": self.ep_goal,
-            "ref_start": self.ref_start, "ref_step": self.ref_step, "ref_action": self.ref_action,
             "head": np.array(self.head), "epoch": np.array(self.epoch), "wrapped": np.array(self.wrapped),
         }
 
@@ -263,7 +221,4 @@ class EpisodeReplay:
             getattr(self, k)[:used] = d[k]
         self.ep_start, self.ep_len = d["ep_start"].astype(np.int64), d["ep_len"].astype(np.int64)
         self.ep_goal = d["ep_goal"].astype(np.float32).reshape(-1, 3)
-        if "ref_start" in d:  # checkpoints written before refused actions existed have none
-            self.ref_start, self.ref_step = d["ref_start"].astype(np.int64), d["ref_step"].astype(np.int64)
-            self.ref_action = d["ref_action"].astype(np.float32).reshape(-1, self.action.shape[1])
         self.head, self.epoch, self.wrapped = int(d["head"]), int(d["epoch"]), bool(d["wrapped"])

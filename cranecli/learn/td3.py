@@ -91,10 +91,6 @@ class TD3:
         scores = np.array([0.0] + [-float(np.abs(x * (1 - m)).sum()) for m in _STOP_MASKS])
         return actions, scores, np.array([0] + [1] * len(_STOP_MASKS))
 
-    def stored(self, action) -> np.ndarray:
-        """The replay's form of an env action: the three speeds."""
-        return np.array(action, dtype=np.float32)
-
     def random_action(self, rng: np.random.Generator):
         x = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
         return x, x.copy()

@@ -42,7 +42,6 @@ from .config import TrainConfig
 from .history import History
 from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
-from .teacher import ShieldTeacher
 
 CHECKPOINT_VERSION = 1
 
@@ -61,26 +60,21 @@ class EpisodeResult:
     switches: int
     world_id: int
     task_id: int
-    refused: int = 0  # training actions the teacher refused
 
 
 class ActingAgent:
     """An agent as the episode loop's driver: acts on its scan history (exploring, or uniformly at
-    random in warm-up) and keeps each step's stored action for the replay. With a `teacher` an
-    action it refuses is replaced by its choice and kept as a refused action at that step."""
+    random in warm-up) and keeps each step's stored action for the replay."""
 
     def __init__(self, agent, history: History, rng: np.random.Generator, explore: bool,
-                 random_actions: bool = False, epsilon: float = 0.0, teacher: ShieldTeacher | None = None):
+                 random_actions: bool = False, epsilon: float = 0.0):
         self.agent, self.history, self.rng = agent, history, rng
         self.explore, self.random_actions, self.epsilon = explore, random_actions, epsilon
-        self.teacher = teacher
         self.stored: list[np.ndarray] = []
-        self.refused_step: list[int] = []
-        self.refused_action: list[np.ndarray] = []
 
     def reset(self, env: TowerCraneEnv, obs: dict) -> None:
         self.history.reset(obs)
-        self.stored, self.refused_step, self.refused_action = [], [], []
+        self.stored = []
 
     def act(self, obs: dict):
         if self.stored:  # the reset's observation is in the history already
@@ -90,21 +84,15 @@ class ActingAgent:
         else:
             action, stored = self.agent.act(*self.history.window(), explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
-        if self.teacher is not None:
-            instead = self.teacher.check(self.agent, self.history.window(), action)
-            if instead is not None:
-                self.refused_step.append(len(self.stored))
-                self.refused_action.append(stored)
-                action, stored = instead, self.agent.stored(instead)
         self.stored.append(stored)
         return action
 
 
 def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
                 seed: int, explore: bool, random_actions: bool = False, epsilon: float = 0.0,
-                options: dict | None = None, teacher: ShieldTeacher | None = None) -> EpisodeResult:
-    """Play one episode; return it in replay form with its statistics (ActingAgent: `teacher`)."""
-    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon, teacher)
+                options: dict | None = None) -> EpisodeResult:
+    """Play one episode; return it in replay form with its statistics."""
+    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon)
     n_lid = history.n_lidar
     lidar, state, ach, colls, costs, switched = [], [], [], [], [], []
 
@@ -118,13 +106,10 @@ def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Gene
             switched.append(int(info["switched"]))
 
     played = play(env, driver, seed, options, watch)
-    refused = len(driver.refused_step)
     ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
-                 np.asarray(driver.stored), np.asarray(colls), np.asarray(costs, dtype=np.float32),
-                 np.asarray(driver.refused_step, dtype=np.int64),
-                 np.asarray(driver.refused_action, dtype=np.float32).reshape(refused, agent.action_dim))
+                 np.asarray(driver.stored), np.asarray(colls), np.asarray(costs, dtype=np.float32))
     return EpisodeResult(ep, played.ret, played.outcome == "reached", played.outcome, len(driver.stored),
-                         sum(switched), env.world.world_id, env.task.task_id, refused)
+                         sum(switched), env.world.world_id, env.task.task_id)
 
 
 @dataclass
@@ -173,7 +158,6 @@ class Trainer:
             cfg.n_step,
             reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
             success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)
-        self.teacher = ShieldTeacher(cfg.env, cfg.teacher.margin) if cfg.teacher.enabled else None
         self.state = TrainState()
         self.extra_meta = extra_meta or {}
         self.on_episode = on_episode
@@ -195,7 +179,7 @@ class Trainer:
             row = {"epoch": st.episode // cfg.episodes_per_epoch, "episode": st.episode,
                    "world_id": res.world_id, "task_id": res.task_id, "return": res.ret,
                    "success": res.success, "outcome": res.outcome, "steps": res.steps,
-                   "switches": res.switches, "refused": res.refused, "critic_loss": losses.get("critic_loss", np.nan),
+                   "switches": res.switches, "critic_loss": losses.get("critic_loss", np.nan),
                    "actor_loss": losses.get("actor_loss", np.nan), "epsilon": self.epsilon(),
                    "collect_s": collect_s, "update_s": self.last_update_s if losses else 0.0,
                    "wall_s": st.wall}
@@ -222,7 +206,7 @@ class Trainer:
         seed = int(self.rng.integers(2**31 - 1))
         warm = self.state.episode < self.cfg.warmup_episodes
         return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
-                           random_actions=warm, epsilon=self.epsilon(), teacher=self.teacher)
+                           random_actions=warm, epsilon=self.epsilon())
 
     def _optimise(self) -> dict[str, float]:
         if self.replay.n_transitions < self.cfg.batch_size:
