@@ -52,14 +52,15 @@ def write_json(path: str | os.PathLike, data: Any) -> None:
 
 
 def read_json_object(path: str | os.PathLike) -> dict[str, Any]:
-    """The JSON object stored at `path`, or ValueError whose message says why not, to follow the
-    file's name: "is not readable JSON (...)" or "is not a JSON object"."""
+    """The JSON object stored at `path`, or ValueError saying why not, naming the file:
+    "NAME is not readable JSON (...)" or "NAME is not a JSON object"; callers add where it lies."""
+    name = Path(path).name
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ValueError(f"is not readable JSON ({e})") from None
+        raise ValueError(f"{name} is not readable JSON ({e})") from None
     if not isinstance(data, dict):
-        raise ValueError("is not a JSON object")
+        raise ValueError(f"{name} is not a JSON object")
     return data
 
 

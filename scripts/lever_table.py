@@ -11,7 +11,6 @@ Each run folder needs evals.parquet (training), suite/ (`crane eval --suite data
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np

@@ -133,10 +133,7 @@ class RunEval:
 def _read_eval_folder(ev: Path, run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame]:
     """summary.json and trials.parquet of one eval folder, verified against the recorded sha256."""
     try:
-        try:
-            summary = read_json_object(ev / SUMMARY_FILE)
-        except ValueError as e:
-            raise ValueError(f"{SUMMARY_FILE} {e}") from None
+        summary = read_json_object(ev / SUMMARY_FILE)
         recorded = (summary.get("files") or {}).get(TRIALS_FILE)
         if recorded is not None and sha256_file(ev / TRIALS_FILE) != recorded:
             raise CraneError(f"{ev / TRIALS_FILE} is not the file `crane eval` wrote (its sha256 "
@@ -572,8 +569,7 @@ def _read_parquet(path: Path) -> pd.DataFrame | None:
 
 def _held_out_name(run_dir: Path, evals: pd.DataFrame | None = None) -> str:
     """What the per-epoch evaluation of a run ran on, in words (`validation worlds, 60 lifts`)."""
-    conf = json_object_or_none(run_dir / "config.json")
-    worlds = conf.get("eval_worlds") if conf else None
+    worlds = (json_object_or_none(run_dir / "config.json") or {}).get("eval_worlds")
     if isinstance(worlds, dict):
         where = Path(str(worlds.get("path", "")))
         name = "validation worlds" if where.name == "val" else f"{where.name or '?'} worlds"

@@ -101,7 +101,7 @@ def read_policy_meta(directory: Path) -> tuple[dict[str, Any], TrainConfig]:
     try:
         meta = read_json_object(where)
     except ValueError as e:
-        raise PolicyFileError(f"policy at {directory} is unreadable (policy.json {e})") from None
+        raise PolicyFileError(f"policy at {directory} is unreadable ({e})") from None
     if meta.get("format_version") != FORMAT_VERSION:
         raise PolicyFileError(f"policy at {directory} has format {meta.get('format_version')!r}, "
                               f"this crane reads {FORMAT_VERSION}")

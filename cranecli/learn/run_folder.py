@@ -5,7 +5,6 @@ Kept apart from the Typer command so that tests and scripts can train without th
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
@@ -72,7 +71,7 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     try:
         meta = read_json_object(path)
     except ValueError as e:
-        raise CraneError(f"{path} is missing or unreadable (it {e}): the run cannot be resumed; "
+        raise CraneError(f"{path} is missing or unreadable ({e}): the run cannot be resumed; "
                          "start over with --force") from None
     problem = None
     if not isinstance(meta.get("train_worlds"), dict) or not isinstance(meta["train_worlds"].get("digest"), str):

@@ -414,7 +414,7 @@ def read_checkpoint_state(path: Path) -> dict[str, Any]:
     try:
         meta = read_json_object(path)
     except ValueError as e:
-        raise ValueError(f"{path} {e}") from None
+        raise ValueError(f"{path.parent}: {e}") from None
     if meta.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path} has checkpoint version {meta.get('version')!r}, not {CHECKPOINT_VERSION}")
     for name, kind in STATE_FIELDS.items():

@@ -182,7 +182,7 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
     try:
         manifest = read_json_object(mpath)
     except ValueError as e:
-        raise _corrupt(path, f"{MANIFEST_FILE} {e}") from None
+        raise _corrupt(path, str(e)) from None
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
         raise CraneError(
