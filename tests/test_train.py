@@ -140,8 +140,17 @@ def test_set_overrides_reach_the_run_config(tiny_set, tmp_path):
     assert res.exit_code == 0, res.output
     cfg = json.loads((run / "config.json").read_text())["config"]
     assert cfg["env"]["reward"]["stall_penalty"] == 0.3 and cfg["her"]["near_window"] == 5
-    res = smoke(tiny_set, run, "--resume", "--set", "epochs=9")
-    assert res.exit_code != 0 and "--set cannot change a run on --resume" in res.output
+    before = {f: f.read_bytes() for f in run.rglob("*") if f.is_file()}
+    res = smoke(tiny_set, run, "--resume", "--set", "her.near_window=6")
+    assert res.exit_code != 0 and "her.near_window (6, the run has 5)" in res.output, res.output
+    assert "Traceback" not in res.output
+    assert {f: f.read_bytes() for f in run.rglob("*") if f.is_file()} == before
+    # The command that started the run resumes it: the same --set values are checks, not changes.
+    res = smoke(tiny_set, run, "--resume", "--epochs", "3", "--set", "env.reward.stall_penalty=0.3",
+                "--set", "her.near_window=5")
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((run / "config.json").read_text())["config"]
+    assert cfg["epochs"] == 3 and cfg["her"]["near_window"] == 5
 
 
 @pytest.mark.parametrize("which", ["target", "online"])

@@ -119,7 +119,7 @@ def train(
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: the profile's; paper = cuda)."),
     threads: Optional[int] = typer.Option(None, min=1, help="Torch threads for updates (default: the profile's)."),
     run: Optional[Path] = typer.Option(None, help="Run folder (default runs/<algo>-<her>-s<seed>)."),
-    resume: bool = typer.Option(False, help="Continue the run in --run from its last checkpoint."),
+    resume: bool = typer.Option(False, help="Continue the run in --run from its last checkpoint. Options and --set values named must equal the run's saved config (only --epochs may grow), so the command that started a run resumes it."),
     force: bool = typer.Option(False, help="Start over in a --run folder that already holds a run."),
     set_: Optional[list[str]] = typer.Option(
         None, "--set", help="Any config setting as KEY=VALUE, dotted, repeatable (e.g. "
@@ -148,8 +148,6 @@ def train(
         cfg = profile_config(profile, algo=algo, her_strategy=her, epochs=epochs,
                              episodes_per_epoch=episodes_per_epoch, seed=seed, device=device,
                              torch_threads=threads)
-        if set_ and resume:
-            raise CraneError("--set cannot change a run on --resume: the saved config rules (only --epochs may grow)")
         cfg = validate(apply_overrides(cfg, set_ or []))
     except ValueError as e:
         raise CraneError(str(e)) from None
@@ -169,21 +167,25 @@ def train(
     with folder_lock(run_dir, " ".join(["crane", *sys.argv[1:]])) as lock:
         if lock.stale:
             note(f"took over a stale lock: {lock.stale}")
-        _train_locked(cfg, run_dir, worlds, ev, resume, force, explicit_settings(ctx, cfg))
+        _train_locked(cfg, run_dir, worlds, ev, resume, force, explicit_settings(ctx, cfg, set_ or []))
 
 
-def explicit_settings(ctx: typer.Context, cfg) -> dict:
-    """The settings named by an option on the command line, which a resumed run must share."""
+def explicit_settings(ctx: typer.Context, cfg, set_items: list[str]) -> dict:
+    """The settings named on the command line (an option or a --set), which a resumed run must share.
+
+    So the command that started a run also resumes it (`--seeds ... --resume` repeats it per seed);
+    a value that differs from the saved config is refused, never applied."""
     names = {"algo": "algo", "her": "her.strategy", "profile": "profile", "seed": "seed",
              "episodes_per_epoch": "episodes_per_epoch", "device": "device", "threads": "torch_threads"}
+    named = [setting for param, setting in names.items()
+             if (source := ctx.get_parameter_source(param)) is not None and source.name == "COMMANDLINE"]
+    named += [item.partition("=")[0].strip() for item in set_items]
     out = {}
-    for param, setting in names.items():
-        source = ctx.get_parameter_source(param)
-        if source is not None and source.name == "COMMANDLINE":
-            value = cfg
-            for part in setting.split("."):
-                value = getattr(value, part)
-            out[setting] = value
+    for setting in named:
+        value = cfg
+        for part in setting.split("."):
+            value = getattr(value, part)
+        out[setting] = value
     return out
 
 
