@@ -20,7 +20,7 @@ from cranecli.learn.history import History
 from cranecli.world.actions import command
 from cranecli.world.config import EnvConfig
 from cranecli.world.geometry import box_box_distance
-from cranecli.world.kinematics import lidar_origin, load_centre
+from cranecli.world.kinematics import lidar_origin
 from cranecli.world.lidar import scan_points
 from cranecli.world.safety import LidarShield, box_clearance
 from cranecli.world.scene import Scene

@@ -16,8 +16,7 @@ from typer.testing import CliRunner
 from cranecli.cli import app
 from cranecli.errors import CraneError
 from cranecli.evaluation.metrics import drive_events, motion_signs
-from cranecli.evaluation.report import (comparison_table, load_run_eval, pool_rows, wilson_interval,
-                                        write_report)
+from cranecli.evaluation.report import (comparison_table, load_run_eval, pool_rows, wilson_interval)
 from cranecli.evaluation.stats import (agreement, bootstrap_interval, lift_matrix, lift_rates,
                                        paired_test)
 from cranecli.world.storage import load_set

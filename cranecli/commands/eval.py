@@ -179,8 +179,6 @@ def _print_summary(run_dir: Path, name: str, summary: dict, seed: int, out_dir: 
 
 def _print_suite(root: Path, rows: list) -> None:
     """Per set and pooled (lifts resampled within each set) success of one run on the suite."""
-    import pandas as pd
-
     from ..evaluation.report import load_run_eval
     from ..evaluation.stats import bootstrap_interval, lift_matrix
 
