@@ -182,3 +182,29 @@ def test_old_configs_read_as_online_weights_and_bad_values_are_refused():
     assert {profile_config(p).policy_weights for p in ("smoke", "default", "paper")} == {"target"}
     with pytest.raises(ValueError, match="policy_weights must be one of online, target"):
         validate(apply_overrides(profile_config("default"), ["policy_weights=ema"]))
+
+
+def test_export_policy_writes_the_checkpoint_weights(tiny_set, tmp_path):
+    """scripts/export_policy.py: target weights equal the run's own policy file; online weights
+    equal the checkpoint's stepped networks; an existing folder is refused."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "export_policy", Path(__file__).resolve().parents[1] / "scripts" / "export_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    run = tmp_path / "run"
+    assert smoke(tiny_set, run).exit_code == 0
+    mod.export(run, "target", tmp_path / "t")
+    mod.export(run, "online", tmp_path / "o")
+    own, target = load_file(str(run / "policy.safetensors")), load_file(str(tmp_path / "t" / "policy.safetensors"))
+    assert set(own) == set(target) and all(torch.equal(own[k], target[k]) for k in own)
+    online = load_file(str(tmp_path / "o" / "policy.safetensors"))
+    ckpt = torch.load(run / "checkpoints" / "last" / "agent.pt", weights_only=True)
+    for key, value in online.items():
+        name, _, param = key.partition(".")
+        assert torch.equal(value, ckpt[f"module.{name}"][param])
+    assert json.loads((tmp_path / "o" / "policy.json").read_text())["weights"] == "online"
+    a, _ = load_agent(tmp_path / "o")  # crane's own loader takes it
+    with pytest.raises(FileExistsError):
+        mod.export(run, "online", tmp_path / "o")

@@ -1,0 +1,61 @@
+"""Write a policy file from a run's last checkpoint with the online or the target weights.
+
+A run's policy.safetensors holds the weights its config names (`policy_weights`, the profiles:
+target); the checkpoint holds both. This writes the other choice into a new folder that
+`crane eval --policy` takes, to compare the two on the same training:
+
+    python scripts/export_policy.py runs/work/hybrid-td3-s0 --weights online --out runs/work/hybrid-td3-s0-online
+    crane eval --policy runs/work/hybrid-td3-s0-online --suite data/suite
+
+The folder must not exist (nothing is replaced); config.json is copied with the weights noted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from cranecli.learn.agents import make_agent
+from cranecli.learn.config import POLICY_WEIGHTS, load_config
+from cranecli.learn.policy import save_policy
+from cranecli.learn.trainer import read_checkpoint_state
+
+
+def export(run: Path, weights: str, out: Path) -> Path:
+    last = run / "checkpoints" / "last"
+    meta = read_checkpoint_state(last / "state.json")
+    cfg = load_config(meta["config"], str(last / "state.json"))
+    agent = make_agent(cfg)
+    blob = torch.load(last / "agent.pt", map_location="cpu", weights_only=True)
+    for name, module in agent.modules().items():
+        module.load_state_dict(blob[f"module.{name}"])
+    out.mkdir(parents=True)
+    run_config = json.loads((run / "config.json").read_text())
+    run_config["exported"] = {"from": str(run), "weights": weights, "episodes": meta["episode"]}
+    (out / "config.json").write_text(json.dumps(run_config, indent=2) + "\n")
+    return save_policy(agent, out, {"episodes": meta["episode"], "exported_from": str(run)}, weights)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--weights", choices=POLICY_WEIGHTS, required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args()
+    if args.out.exists():
+        print(f"{args.out} exists: name a new folder", file=sys.stderr)
+        return 1
+    try:
+        print(export(args.run, args.weights, args.out))
+    except (OSError, ValueError, KeyError, RuntimeError) as e:
+        print(f"cannot export {args.run}: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
