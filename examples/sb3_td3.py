@@ -33,12 +33,40 @@ MODEL_ENV = "CRANE_SB3_RUN"  # the folder this script wrote, for the planner fac
 POLICY_FILE = "sb3_policy.zip"
 
 
+def goal_ending_her_buffer():
+    """SB3's HerReplayBuffer, with a relabelled goal that the transition reaches ending the return.
+
+    SB3 keeps each transition's stored `done` when it relabels the goal (its GoalEnvs go on past the
+    goal). A crane episode ends at the goal (`terminated`), and so does its own replay's n-step
+    return; without this a transition that reaches its relabelled goal gets the goal bonus and then
+    bootstraps past it, a target of 10 + gamma Q(s', g) where the env pays 10 and stops
+    (tests/test_her_rewards.py shows SB3's buffer doing so)."""
+    import torch
+    from stable_baselines3 import HerReplayBuffer
+
+    class GoalEndingHerReplayBuffer(HerReplayBuffer):
+        def _get_virtual_samples(self, batch_indices, env_indices, env=None):
+            if env is not None:  # VecNormalize: the returned goals would be normalised ones
+                raise ValueError("GoalEndingHerReplayBuffer takes no VecNormalize env: wrap the env "
+                                 "in cranecli.world.wrappers.NormalisedGoals instead")
+            samples = super()._get_virtual_samples(batch_indices, env_indices, env)
+            achieved = samples.next_observations["achieved_goal"].cpu().numpy()
+            goal = samples.observations["desired_goal"].cpu().numpy()
+            # compute_terminated is collision | reached; the stored done already holds collisions.
+            reached = self.env.env_method("compute_terminated", achieved, goal,
+                                          {"collision": np.zeros(len(achieved), dtype=bool)}, indices=[0])[0]
+            reached = torch.as_tensor(np.asarray(reached, dtype=np.float32), device=samples.dones.device)
+            return samples._replace(dones=torch.maximum(samples.dones, reached.reshape(-1, 1)))
+
+    return GoalEndingHerReplayBuffer
+
+
 def make_env(worlds: str) -> NormalisedGoals:
     return NormalisedGoals(TowerCraneEnv(GeneratedTasks.over(worlds), action_mode="continuous"))
 
 
 def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
-    from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3 import TD3
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
@@ -52,7 +80,7 @@ def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
             return self.done < self.n
 
     env = make_env(worlds)
-    model = TD3("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+    model = TD3("MultiInputPolicy", env, replay_buffer_class=goal_ending_her_buffer(),
                 replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
                                           copy_info_dict=True),
                 action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)),

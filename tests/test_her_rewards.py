@@ -133,6 +133,59 @@ def test_sb3_her_buffer_rewards_are_the_env_rewards(episode):
     assert checked >= 24
 
 
+def replay_terminated(env: TowerCraneEnv, actions: np.ndarray, goal: np.ndarray) -> list[bool]:
+    """The env's own `terminated` flag at each step of the episode replayed toward `goal`."""
+    env.reset(**RESET)
+    env.goal = np.asarray(goal, dtype=np.float64).copy()
+    flags = []
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        flags.append(bool(term))
+        if term or trunc:
+            break
+    return flags
+
+
+def sampled_dones_and_truth(buffer, env: TowerCraneEnv, actions: np.ndarray, steps) -> list[tuple[bool, bool]]:
+    """(the buffer's done, the env's terminated) for each sampled transition the replay reaches."""
+    np.random.seed(3)  # SB3 samples with the global numpy generator
+    batch = buffer.sample(128)
+    ags = np.array([s[0] for s in steps])
+    pairs = []
+    for j in range(128):
+        nxt_ag = batch.next_observations["achieved_goal"][j].numpy()
+        t = int(np.flatnonzero(np.all(np.isclose(ags, nxt_ag, atol=1e-6), axis=1))[0])
+        flags = replay_terminated(env, actions[: t + 1], batch.observations["desired_goal"][j].numpy())
+        if len(flags) == t + 1:  # the replay toward this goal reached step t
+            pairs.append((bool(batch.dones[j]), flags[t]))
+    return pairs
+
+
+def test_sb3_her_buffer_bootstraps_past_a_reached_relabelled_goal(episode):
+    """SB3 keeps the stored done when it relabels: a transition that reaches its new goal, where the
+    env terminates, is not ended (if SB3 changes this, examples' goal-ending buffer can go)."""
+    env, actions, steps, _, _ = episode
+    buffer = her_buffer(env, copy_info_dict=True)
+    fill(buffer, env, actions)
+    pairs = sampled_dones_and_truth(buffer, env, actions, steps)
+    assert any(truth and not done for done, truth in pairs)
+
+
+def test_goal_ending_her_buffer_dones_are_the_env_terminations(episode):
+    """examples/sb3_td3.py's buffer: every sampled done is the env's own terminated flag."""
+    from examples.sb3_td3 import goal_ending_her_buffer
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env, actions, steps, _, _ = episode
+    buffer = goal_ending_her_buffer()(1_000, env.observation_space, env.action_space,
+                                      env=DummyVecEnv([lambda: env]), n_sampled_goal=4,
+                                      goal_selection_strategy="future", copy_info_dict=True)
+    fill(buffer, env, actions)
+    pairs = sampled_dones_and_truth(buffer, env, actions, steps)
+    assert len(pairs) >= 64 and sum(truth for _, truth in pairs) >= 3
+    assert [done for done, _ in pairs] == [truth for _, truth in pairs]
+
+
 def test_sb3_her_buffer_without_infos_raises_the_fix(episode):
     env, actions, _, _, _ = episode
     buffer = her_buffer(env, copy_info_dict=False)

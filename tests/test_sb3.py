@@ -34,3 +34,28 @@ def test_sb3_dqn_on_discrete(tiny_set):
     model.learn(total_timesteps=300)
     assert model.num_timesteps == 300
     env.close()
+
+
+def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tmp_path, monkeypatch):
+    """examples/sb3_td3.py end to end at a tiny budget: train (its goal-ending HER buffer and
+    NormalisedGoals), save, then `crane eval --planner examples.sb3_td3:planner` in two workers."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from cranecli.cli import app
+    from examples.sb3_td3 import MODEL_ENV, train
+
+    out = tmp_path / "sb3"
+    meta = train(0, 3, out, str(tiny_set / "train"))
+    assert meta["episodes"] == 3 and (out / "sb3_policy.zip").is_file()
+    assert json.loads((out / "sb3.json").read_text())["timesteps"] == meta["timesteps"]
+    monkeypatch.setenv(MODEL_ENV, str(out))
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # examples/ imports from the project root
+    res = CliRunner().invoke(app, ["eval", "--planner", "examples.sb3_td3:planner", "--run-name", str(out),
+                                   "--worlds", str(tiny_set / "test"), "--trials", "4", "--workers", "2"])
+    assert res.exit_code == 0, res.output
+    trials = pd.read_parquet(out / "eval" / "trials.parquet")
+    assert len(trials) == 4 and set(trials["outcome"]) <= {"reached", "collision", "timeout"}
