@@ -90,14 +90,14 @@ def restore_cores(old: set[int] | None) -> None:
 def _replay_for(cfg, agent, rng: np.random.Generator) -> EpisodeReplay:
     env = cfg.env
     n = env.lidar.rows * env.lidar.columns
-    rb = EpisodeReplay(20_000, n, 6, agent.action_dim, cfg.net.history, cfg.her, cfg.gamma, cfg.n_step,
+    rb = EpisodeReplay(20_000, n, env.state_dim, agent.action_dim, cfg.net.history, cfg.her, cfg.gamma, cfg.n_step,
                        lambda a, g, p, c, cost: reward(a, g, p, c, cost, env.reward, env.crane),
                        lambda a, g: is_success(a, g, env.reward), seed=0)
     for _ in range(20):
         T = 100
         ach = np.c_[rng.uniform(0, 3, T + 1), rng.uniform(0, 40, T + 1), rng.uniform(0, 40, T + 1)]
         act = np.c_[rng.integers(0, 3, T), rng.uniform(-1, 1, (T, 3))][:, : agent.action_dim]
-        rb.add(Episode(rng.random((T + 1, n)), rng.random((T + 1, 6)).astype(np.float32), ach.astype(np.float32),
+        rb.add(Episode(rng.random((T + 1, n)), rng.random((T + 1, env.state_dim)).astype(np.float32), ach.astype(np.float32),
                        ach[-1].astype(np.float32), act.astype(np.float32), np.zeros(T, bool),
                        np.full(T, 0.05, np.float32)))
     return rb
@@ -128,7 +128,7 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
     agent = make_agent(cfg, "cpu")
     rb = _replay_for(cfg, agent, rng)
     H, n = cfg.net.history, cfg.env.lidar.rows * cfg.env.lidar.columns
-    win = (rng.random((H, n)).astype(np.float32), rng.random((H, 6)).astype(np.float32),
+    win = (rng.random((H, n)).astype(np.float32), rng.random((H, cfg.env.state_dim)).astype(np.float32),
            np.tile([1.0, 20.0, 5.0], (H, 1)).astype(np.float32), np.array([2.0, 30.0, 3.0], np.float32))
 
     # Acting slides its window by one new scan a step (and reuses work on the scans it has seen),

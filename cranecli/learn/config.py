@@ -269,7 +269,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "env.reward.goal_tolerance": Range(0, 1000, lo_open=True),
     "env.max_steps": Range(1, 100_000), "env.safety_distance": Range(0, 100), "env.speed_floor": UNIT,
     "env.moving_threshold": UNIT, "env.clearance_horizon": Range(0, 1000, lo_open=True),
-    "env.randomize_phase": ANY,
+    "env.randomize_phase": ANY, "env.clearance_ahead": Range(0, 50),
 }
 
 
@@ -347,7 +347,7 @@ def _conv_fits(cfg: TrainConfig) -> bool:
 def replay_bytes(cfg: TrainConfig) -> int:
     """About what the replay buffer allocates: a lidar byte per ray and float32 vectors per step."""
     n_lidar = cfg.env.lidar.rows * cfg.env.lidar.columns
-    return int(cfg.buffer_steps * (n_lidar + 4 * (6 + 3 + 4) + 2))
+    return int(cfg.buffer_steps * (n_lidar + 4 * (cfg.env.state_dim + 3 + 4) + 2))
 
 
 def machine_memory() -> int:

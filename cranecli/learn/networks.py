@@ -18,11 +18,6 @@ from torch.optim.optimizer import register_optimizer_step_post_hook
 
 from .config import NetConfig
 
-# Per-frame vector: the env's 6 state features (joints in [0, 1], previous signed motion) and the goal
-# features (see goal_features: 3 + 3 per scale + 3).
-STATE_DIM = 6
-
-
 def goal_feature_dim(scales: tuple[float, ...]) -> int:
     return 3 * (2 + len(scales))
 

@@ -11,12 +11,13 @@ import torch
 from torch import nn
 
 from ..world.config import EnvConfig
-from .networks import STATE_DIM, Encoder, goal_feature_dim, goal_features, init_orthogonal, mlp
+from .networks import Encoder, goal_feature_dim, goal_features, init_orthogonal, mlp
 
 
-def vec_dim(goal_scales: tuple[float, ...]) -> int:
-    """Width of the per-frame vector: state features plus the goal features at these scales."""
-    return STATE_DIM + goal_feature_dim(goal_scales)
+def vec_dim(env: EnvConfig, goal_scales: tuple[float, ...]) -> int:
+    """Width of the per-frame vector: the env's state features (EnvConfig.state_dim) plus the goal
+    features at these scales (networks.goal_features: 3 + 3 per scale + 3)."""
+    return env.state_dim + goal_feature_dim(goal_scales)
 
 
 class Inputs:
@@ -25,14 +26,14 @@ class Inputs:
     def __init__(self, env: EnvConfig, device: torch.device, goal_scales: tuple[float, ...]):
         c = env.crane
         self.goal_scales = tuple(float(s) for s in goal_scales)
-        self.vec_dim = vec_dim(self.goal_scales)
+        self.vec_dim = vec_dim(env, self.goal_scales)
         self.rows, self.cols = env.lidar.rows, env.lidar.columns
         self.device = device
         self.max_step = torch.tensor(c.max_step, dtype=torch.float32, device=device)
 
     def tensors(self, lidar: np.ndarray, state: np.ndarray, achieved: np.ndarray,
                 goal: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """lidar (B, H, N) uint8 or float in [0, 1]; state (B, H, 6); achieved (B, H, 3); goal (B, 3)."""
+        """lidar (B, H, N) uint8 or float in [0, 1]; state (B, H, EnvConfig.state_dim); achieved (B, H, 3); goal (B, 3)."""
         d = self.device
         lid = torch.as_tensor(lidar, device=d)
         # In place on the new float copy: one tensor fewer to allocate than float() / 255.
@@ -90,7 +91,7 @@ class TwinCriticNets:
     def __init__(self, cfg, device: torch.device, make_q):
         env, n = cfg.env, cfg.net
         self.cfg = cfg
-        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(n.goal_scales))
+        self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(env, n.goal_scales))
         h = self.encoder.out_dim
         self.q1, self.q2 = (make_q(h, n.hidden, layer_norm=n.layer_norm) for _ in range(2))
         self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh(), layer_norm=n.layer_norm)

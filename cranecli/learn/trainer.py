@@ -154,7 +154,7 @@ class Trainer:
         self.history = History(cfg.net.history, n_lid)
         rcfg, crane = cfg.env.reward, cfg.env.crane
         self.replay = EpisodeReplay(
-            cfg.buffer_steps, n_lid, 6, self.agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
+            cfg.buffer_steps, n_lid, cfg.env.state_dim, self.agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
             cfg.n_step,
             reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
             success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)

@@ -27,6 +27,33 @@ def box_clearance(points: np.ndarray, centres: np.ndarray, half_extents: np.ndar
     return box_box_distance(points[None], 0.0, np.asarray(centres)[:, None], half_extents).min(axis=1)
 
 
+# The six single-operation directions of free_steps, in order: +slew, -slew, +trolley, -trolley,
+# +hoist, -hoist (hoist + is up).
+DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
+
+
+def free_steps(points: np.ndarray, joints: np.ndarray, cfg: EnvConfig, steps: int,
+               required: float) -> np.ndarray:
+    """(6,) for each of DIRECTIONS, how many of the next `steps` max-speed steps of that operation
+    alone keep the load at least `required` metres from every point (N, 3), over `steps`.
+
+    A step beyond a joint limit stays at the limit. Points are what the lidar returned (scan_points):
+    the look-ahead knows what the planner's own sensor knows, as the shield does."""
+    crane = cfg.crane
+    joints = np.asarray(joints, dtype=np.float64)
+    he = np.asarray(crane.load_half_extents)
+    k = np.arange(1, steps + 1, dtype=np.float64)
+    moves = DIRECTIONS[:, None, :] * k[None, :, None] * np.asarray(crane.max_step)  # (6, K, 3)
+    centres = load_centre(clip_joints(joints + moves, crane), crane).reshape(-1, 3)
+    if len(points):
+        # Only points that some look-ahead box can come within `required` of matter.
+        reach = np.linalg.norm(centres - load_centre(joints, crane), axis=1).max() + required
+        points = points[box_box_distance(points, 0.0, load_centre(joints, crane), he) <= reach]
+    clear = box_clearance(points, centres, he).reshape(6, steps) >= required
+    # Leading clear steps: the first blocked one ends the count.
+    return np.where(clear.all(axis=1), steps, np.argmin(clear, axis=1)).astype(np.float64) / steps
+
+
 class LidarShield:
     """Predicted clearance of candidate moves from one scan; `choose` picks among them."""
 
