@@ -45,11 +45,17 @@ def free_steps(points: np.ndarray, joints: np.ndarray, cfg: EnvConfig, steps: in
     k = np.arange(1, steps + 1, dtype=np.float64)
     moves = DIRECTIONS[:, None, :] * k[None, :, None] * np.asarray(crane.max_step)  # (6, K, 3)
     centres = load_centre(clip_joints(joints + moves, crane), crane).reshape(-1, 3)
-    if len(points):
-        # Only points that some look-ahead box can come within `required` of matter.
-        reach = np.linalg.norm(centres - load_centre(joints, crane), axis=1).max() + required
-        points = points[box_box_distance(points, 0.0, load_centre(joints, crane), he) <= reach]
-    clear = box_clearance(points, centres, he).reshape(6, steps) >= required
+    # Only points inside the bounding box of every look-ahead box grown by `required` can matter.
+    lo, hi = centres.min(axis=0) - he - required, centres.max(axis=0) + he + required
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = points[((points >= lo) & (points <= hi)).all(axis=1)]
+    if len(points) == 0:
+        return np.ones(6)
+    gap = np.abs(points[None, :, :] - centres[:, None, :])
+    gap -= he
+    np.maximum(gap, 0.0, out=gap)
+    # Squared distances against required^2: the same comparison as box_clearance's, without the roots.
+    clear = (np.einsum("mnk,mnk->mn", gap, gap) >= required * required).all(axis=1).reshape(6, steps)
     # Leading clear steps: the first blocked one ends the count.
     return np.where(clear.all(axis=1), steps, np.argmin(clear, axis=1)).astype(np.float64) / steps
 
