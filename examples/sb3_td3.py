@@ -45,6 +45,14 @@ def goal_ending_her_buffer():
     from stable_baselines3 import HerReplayBuffer
 
     class GoalEndingHerReplayBuffer(HerReplayBuffer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            # With `future` and `final` goals a stored done (a collision, or the episode's own goal
+            # reached) can only sit on a step that also ends the relabelled return; with `episode`
+            # goals an earlier goal would inherit it.
+            if self.goal_selection_strategy.name not in ("FUTURE", "FINAL"):
+                raise ValueError("GoalEndingHerReplayBuffer takes goal_selection_strategy 'future' or 'final'")
+
         def _get_virtual_samples(self, batch_indices, env_indices, env=None):
             if env is not None:  # VecNormalize: the returned goals would be normalised ones
                 raise ValueError("GoalEndingHerReplayBuffer takes no VecNormalize env: wrap the env "
@@ -52,7 +60,7 @@ def goal_ending_her_buffer():
             samples = super()._get_virtual_samples(batch_indices, env_indices, env)
             achieved = samples.next_observations["achieved_goal"].cpu().numpy()
             goal = samples.observations["desired_goal"].cpu().numpy()
-            # compute_terminated is collision | reached; the stored done already holds collisions.
+            # compute_terminated is collision | reached; the stored done holds the collisions.
             reached = self.env.env_method("compute_terminated", achieved, goal,
                                           {"collision": np.zeros(len(achieved), dtype=bool)}, indices=[0])[0]
             reached = torch.as_tensor(np.asarray(reached, dtype=np.float32), device=samples.dones.device)

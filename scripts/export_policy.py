@@ -7,18 +7,23 @@ target); the checkpoint holds both. This writes the other choice into a new fold
     python scripts/export_policy.py runs/work/hybrid-td3-s0 --weights online --out runs/work/hybrid-td3-s0-online
     crane eval --policy runs/work/hybrid-td3-s0-online --suite data/suite
 
-The folder must not exist (nothing is replaced); config.json is copied with the weights noted.
+The folder must not exist (nothing is replaced); it appears whole or not at all, with the run's
+config.json and the weights noted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 
+from cranecli.artifacts import atomic_dir, read_json_object
+from cranecli.errors import CraneError
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import POLICY_WEIGHTS, load_config
 from cranecli.learn.policy import save_policy
@@ -26,18 +31,22 @@ from cranecli.learn.trainer import read_checkpoint_state
 
 
 def export(run: Path, weights: str, out: Path) -> Path:
+    """Build the agent from the checkpoint, then write `out` whole or not at all."""
+    if out.exists():
+        raise FileExistsError(f"{out} exists: name a new folder")
     last = run / "checkpoints" / "last"
     meta = read_checkpoint_state(last / "state.json")
-    cfg = load_config(meta["config"], str(last / "state.json"))
+    cfg = replace(load_config(meta["config"], str(last / "state.json")), policy_weights=weights)
     agent = make_agent(cfg)
     blob = torch.load(last / "agent.pt", map_location="cpu", weights_only=True)
     for name, module in agent.modules().items():
         module.load_state_dict(blob[f"module.{name}"])
-    out.mkdir(parents=True)
-    run_config = json.loads((run / "config.json").read_text())
+    run_config = read_json_object(run / "config.json")
     run_config["exported"] = {"from": str(run), "weights": weights, "episodes": meta["episode"]}
-    (out / "config.json").write_text(json.dumps(run_config, indent=2) + "\n")
-    return save_policy(agent, out, {"episodes": meta["episode"], "exported_from": str(run)}, weights)
+    with atomic_dir(out) as tmp:  # out does not exist: nothing is replaced
+        save_policy(agent, tmp, {"episodes": meta["episode"], "exported_from": str(run)}, weights)
+        (tmp / "config.json").write_text(json.dumps(run_config, indent=2) + "\n")
+    return out / "policy.safetensors"
 
 
 def main() -> int:
@@ -46,12 +55,9 @@ def main() -> int:
     ap.add_argument("--weights", choices=POLICY_WEIGHTS, required=True)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
-    if args.out.exists():
-        print(f"{args.out} exists: name a new folder", file=sys.stderr)
-        return 1
     try:
         print(export(args.run, args.weights, args.out))
-    except (OSError, ValueError, KeyError, RuntimeError) as e:
+    except (OSError, ValueError, KeyError, RuntimeError, CraneError, pickle.UnpicklingError) as e:
         print(f"cannot export {args.run}: {e}", file=sys.stderr)
         return 1
     return 0

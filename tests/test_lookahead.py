@@ -12,7 +12,9 @@ from typer.testing import CliRunner
 from cranecli.cli import app
 from cranecli.world.config import EnvConfig
 from cranecli.world.env import TowerCraneEnv
-from cranecli.world.safety import DIRECTIONS, free_steps
+from cranecli.world.kinematics import clip_joints, lidar_origin, load_centre
+from cranecli.world.lidar import ray_directions, scan_points
+from cranecli.world.safety import DIRECTIONS, box_clearance, free_steps
 from cranecli.world.tasks import GeneratedTasks
 
 CFG = EnvConfig()  # load half extents (1, 1, 0.5), max step (3 deg, 2 m, 2 m)
@@ -23,6 +25,31 @@ K = 8
 def centre(joints) -> np.ndarray:
     th, r, h = joints
     return np.array([r * np.cos(th), r * np.sin(th), h + 0.5])
+
+
+def brute_force(points, joints, cfg, steps, required) -> np.ndarray:
+    """Step by step with the shield's box_clearance over every point: the count free_steps must give."""
+    out = []
+    for d in DIRECTIONS:
+        count = 0
+        for s in range(1, steps + 1):
+            c = load_centre(clip_joints(joints + s * d * np.asarray(cfg.crane.max_step), cfg.crane), cfg.crane)
+            if box_clearance(points, c[None], np.asarray(cfg.crane.load_half_extents))[0] < required:
+                break
+            count += 1
+        out.append(count / steps)
+    return np.array(out)
+
+
+def test_free_steps_equals_the_step_by_step_count_on_random_clouds():
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        joints = np.array([rng.uniform(0, np.pi), rng.uniform(0, 40), rng.uniform(0, 45)])
+        around = load_centre(joints, CFG.crane)
+        points = around + rng.uniform(-14, 14, (int(rng.integers(0, 400)), 3))
+        steps, required = int(rng.integers(1, 12)), float(rng.uniform(0.2, 3.0))
+        np.testing.assert_array_equal(free_steps(points, joints, CFG, steps, required),
+                                      brute_force(points, joints, CFG, steps, required))
 
 
 def test_nothing_seen_is_all_clear():
@@ -97,6 +124,28 @@ def test_the_observation_carries_six_features_only_when_on(tiny_set):
     assert np.all(np.isin(np.round(feats * K, 6), np.arange(K + 1)))  # counts of K steps
     off.close()
     on.close()
+
+
+def test_the_features_are_the_step_by_step_count_on_real_scans(tiny_set):
+    """Over real pybullet lifts: each observation's features equal the brute-force count over the
+    returns of its own scan at 1 m, and some lift has an obstacle in the way."""
+    env = TowerCraneEnv(GeneratedTasks.over(tiny_set / "train"), config=EnvConfig(clearance_ahead=K))
+    cfg, n, dirs = env.cfg, env.n_lidar, ray_directions(env.cfg.lidar)
+    blocked = 0
+    for seed in range(6):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(12):
+            joints = obs["achieved_goal"].astype(np.float64)
+            scan = obs["observation"][:n].astype(np.float64) * cfg.lidar.max_range
+            pts = scan_points(scan, lidar_origin(joints, cfg.crane, cfg.lidar.mount_height), cfg.lidar, dirs)
+            want = brute_force(pts, joints, cfg, K, 1.0)
+            np.testing.assert_allclose(obs["observation"][n + 6:], want, atol=1e-6)
+            blocked += int((want < 1).any())
+            obs, _, term, trunc, _ = env.step((seed % 3, np.array([1.0, 1.0, -1.0], np.float32)))
+            if term or trunc:
+                break
+    assert blocked > 0
+    env.close()
 
 
 def test_training_and_evaluating_with_the_look_ahead(tiny_set, tmp_path):

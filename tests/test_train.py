@@ -204,7 +204,9 @@ def test_export_policy_writes_the_checkpoint_weights(tiny_set, tmp_path):
     for key, value in online.items():
         name, _, param = key.partition(".")
         assert torch.equal(value, ckpt[f"module.{name}"][param])
-    assert json.loads((tmp_path / "o" / "policy.json").read_text())["weights"] == "online"
+    meta = json.loads((tmp_path / "o" / "policy.json").read_text())
+    assert meta["weights"] == "online" and meta["config"]["policy_weights"] == "online"
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["config.json", "policy.json", "policy.safetensors"]
     a, _ = load_agent(tmp_path / "o")  # crane's own loader takes it
     with pytest.raises(FileExistsError):
         mod.export(run, "online", tmp_path / "o")

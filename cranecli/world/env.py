@@ -36,8 +36,10 @@ from .scene import Scene
 from .tasks import TaskSource, task_source
 
 
-# The look-ahead features count a step clear at the shield's default margin above the safety distance.
-LOOKAHEAD_MARGIN = 0.5
+# The look-ahead features count a step clear when the scan predicts at least this clearance (the
+# default safety distance plus the shield's default margin). Fixed, so a policy sees features of one
+# definition whatever safety distance it is trained or evaluated under.
+LOOKAHEAD_CLEARANCE = 1.0
 
 # The arguments TowerCraneEnv took before its one task source.
 _OLD_ARGUMENTS = ("world_set", "worlds", "task_mode", "gen_config", "world_seed")
@@ -171,8 +173,7 @@ class TowerCraneEnv(gym.Env):
         if self.cfg.clearance_ahead:
             pts = scan_points(scan, lidar_origin(self.joints, self.crane, self.cfg.lidar.mount_height),
                               self.cfg.lidar, self._ray_dirs)
-            parts.append(free_steps(pts, self.joints, self.cfg, self.cfg.clearance_ahead,
-                                    self.cfg.safety_distance + LOOKAHEAD_MARGIN))
+            parts.append(free_steps(pts, self.joints, self.cfg, self.cfg.clearance_ahead, LOOKAHEAD_CLEARANCE))
         vec = np.concatenate(parts).astype(np.float32)
         return {"observation": vec, "achieved_goal": self.joints.astype(np.float32),
                 "desired_goal": self.goal.astype(np.float32)}
