@@ -163,6 +163,8 @@ def apply_overrides(cfg: TrainConfig, items: list[str] | tuple[str, ...]) -> Tra
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        if key.strip() == "env.max_steps":  # _sync_max_steps would overwrite it without a word
+            raise ValueError("env.max_steps follows max_steps: set max_steps instead")
         cfg = _set_path(cfg, key.strip().split("."), raw.strip(), key.strip())
     return _sync_max_steps(cfg)
 
