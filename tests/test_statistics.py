@@ -180,6 +180,29 @@ def test_pooling_groups_by_config_minus_seed(tmp_path):
         pool_rows([load_run_eval(a), load_run_eval(twice)])
 
 
+def test_a_setting_added_since_pools_at_its_default(tmp_path):
+    """A run saved before env.clearance_ahead existed ran with it off: it pools with a run that
+    records 0, not with one that records 8."""
+    t = trials_frame(np.ones(20, bool), 1)
+    before = write_eval(tmp_path, "a-s0", t, seed=0)
+    off = write_eval(tmp_path, "a-s1", t, seed=1, config={"env": {"clearance_ahead": 0}})
+    on = write_eval(tmp_path, "a-s2", t, seed=2, config={"env": {"clearance_ahead": 8}})
+    rows = pool_rows([load_run_eval(r) for r in (before, off, on)])
+    assert [len(r.members) for r in rows] == [2, 1]
+
+
+def test_best_policies_pool_apart_from_the_last_epochs(tmp_path):
+    """Each run's best/ (picked on validation) reads its run's config: the best/ of two seeds pool
+    together, beside (not with) the same seeds' last-epoch policies."""
+    t = trials_frame(np.ones(20, bool), 1)
+    runs = [write_eval(tmp_path, f"a-s{s}", t, seed=s) for s in (0, 1)]
+    bests = [write_eval(r, "best", t) for r in runs]
+    rows = pool_rows([load_run_eval(r) for r in (*runs, *bests)])
+    assert [sorted(str(m.run_dir) for m in r.members) for r in rows] == [
+        sorted(map(str, runs)), sorted(map(str, bests))]
+    assert load_run_eval(bests[0]).config()["seed"] == 0
+
+
 def test_compare_refuses_mixed_world_sets(tmp_path):
     t = trials_frame(np.ones(20, bool), 1)
     a = write_eval(tmp_path, "a-s0", t, seed=0)

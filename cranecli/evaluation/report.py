@@ -117,8 +117,17 @@ class RunEval:
 
     @functools.cached_property
     def run_config(self) -> dict[str, Any]:
-        """The run's config.json, read once ({} for a built-in planner or an unreadable file)."""
-        return json_object_or_none(self.run_dir / "config.json") or {}
+        """The run's config.json, read once ({} for a built-in planner or an unreadable file); a
+        run's best/ policy folder reads its run's."""
+        own = json_object_or_none(self.run_dir / "config.json")
+        if own is None and self.picked_on_validation:
+            own = json_object_or_none(self.run_dir.parent / "config.json")
+        return own or {}
+
+    @property
+    def picked_on_validation(self) -> bool:
+        """An evaluation of a run's best/ policy (the epoch its validation picked), not its last."""
+        return self.run_dir.name == "best" and (self.run_dir.parent / "config.json").is_file()
 
     def paths(self) -> pd.DataFrame | None:
         """The first world set's paths.parquet, with the `world_set` column."""
@@ -273,19 +282,25 @@ def pool_key(r: RunEval) -> str:
     stripped = {k: v for k, v in _as_read_now(conf).items() if k not in POOLED_FIELDS}
     shield = (r.summary.get("policy") or {}).get("shield_margin")
     return json.dumps(["config", stripped, r.train_worlds(), r.method, shield,
-                       r.eval_dir.name if r.eval_dir else "eval"], sort_keys=True, default=str)
+                       r.eval_dir.name if r.eval_dir else "eval", r.picked_on_validation],
+                      sort_keys=True, default=str)
 
 
 def _as_read_now(conf: dict[str, Any]) -> dict[str, Any]:
-    """A config without the removed options it holds at their off values: a run saved before an
-    option was removed pools with one saved after."""
+    """A config as crane reads it now: without the removed options it holds at their off values and
+    with the settings added since at their defaults, so a run saved before an option was removed or
+    added pools with one saved after."""
     from ..learn.config import TrainConfig
     from ..world.config import RetiredSetting, without_retired
 
     try:
-        return without_retired(TrainConfig, conf)
+        data = without_retired(TrainConfig, conf)
     except RetiredSetting:  # trained with the option on: a configuration of its own
         return conf
+    try:  # settings added since the run was saved, at their defaults: it ran with them off
+        return TrainConfig.from_dict(data).to_dict()
+    except (TypeError, ValueError):
+        return data
 
 
 _SEED_SUFFIX = re.compile(r"-(s|seed)\d+(?=$|/)")
