@@ -1,4 +1,5 @@
-"""Stable-Baselines3 TD3 + HER on crane, trained and then scored by `crane eval` (examples/README.md).
+"""Stable-Baselines3 TD3 (or SAC, `--algo sac`) + HER on crane, trained and then scored by `crane eval`
+(examples/README.md).
 
 Train (one seed; the budget is counted in episodes, as `crane train`'s 24 x 25 = 600):
 
@@ -73,8 +74,11 @@ def make_env(worlds: str) -> NormalisedGoals:
     return NormalisedGoals(TowerCraneEnv(GeneratedTasks.over(worlds), action_mode="continuous"))
 
 
-def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
-    from stable_baselines3 import TD3
+ALGOS = ("td3", "sac")
+
+
+def train(seed: int, episodes: int, out: Path, worlds: str, algo: str = "td3") -> dict:
+    from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
@@ -87,16 +91,21 @@ def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
             self.done += int(np.sum(self.locals["dones"]))
             return self.done < self.n
 
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     env = make_env(worlds)
-    model = TD3("MultiInputPolicy", env, replay_buffer_class=goal_ending_her_buffer(),
-                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
-                                          copy_info_dict=True),
-                action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)),
-                # crane train's schedule: 20 updates of 128 after each episode (SB3's default, one
-                # update of 256 per step, costs 5-8x the updates for the same episodes)
-                train_freq=(1, "episode"), gradient_steps=20,
-                learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
-                policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
+    shared = dict(replay_buffer_class=goal_ending_her_buffer(),
+                  replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
+                                            copy_info_dict=True),
+                  # crane train's schedule: 20 updates of 128 after each episode (SB3's default, one
+                  # update of 256 per step, costs 5-8x the updates for the same episodes)
+                  train_freq=(1, "episode"), gradient_steps=20,
+                  learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
+                  policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
+    if algo == "td3":
+        model = TD3("MultiInputPolicy", env, action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)), **shared)
+    else:  # SAC's entropy term keeps its squashed Gaussian off the bounds (its default, auto-tuned)
+        model = SAC("MultiInputPolicy", env, **shared)
     t0 = time.perf_counter()
     stop = StopAfterEpisodes(episodes)
     model.learn(total_timesteps=episodes * 150, callback=stop)
@@ -104,7 +113,7 @@ def train(seed: int, episodes: int, out: Path, worlds: str) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     model.save(out / "model.zip")  # the whole model, to train on
     model.policy.save(out / POLICY_FILE)  # the policy alone, to act: loads without the HER buffer's env
-    meta = {"seed": seed, "episodes": stop.done, "timesteps": int(model.num_timesteps),
+    meta = {"algo": algo, "seed": seed, "episodes": stop.done, "timesteps": int(model.num_timesteps),
             "wall_s": round(wall, 1), "worlds": worlds}
     (out / "sb3.json").write_text(json.dumps(meta, indent=2) + "\n")
     env.close()
@@ -118,12 +127,18 @@ class SB3Planner:
     name = "sb3-td3"
 
     def __init__(self, run: str):
-        from stable_baselines3.td3.policies import MultiInputPolicy
+        from stable_baselines3.sac.policies import MultiInputPolicy as SACPolicy
+        from stable_baselines3.td3.policies import MultiInputPolicy as TD3Policy
 
         from cranecli.artifacts import sha256_file
 
         path = Path(run) / POLICY_FILE
-        self.model = MultiInputPolicy.load(str(path), device="cpu")
+        meta = json.loads((Path(run) / "sb3.json").read_text()) if (Path(run) / "sb3.json").is_file() else {}
+        algo = meta.get("algo", "td3")  # written before SAC was offered: TD3
+        if algo not in ALGOS:
+            raise RuntimeError(f"{run}/sb3.json names algo {algo!r}, not one of {', '.join(ALGOS)}")
+        self.name = f"sb3-{algo}"
+        self.model = (TD3Policy if algo == "td3" else SACPolicy).load(str(path), device="cpu")
         self.model.set_training_mode(False)
         # What crane eval records of the planner: a retrained policy is another evaluation.
         self.config = {"sb3_policy": str(path), "sha256": sha256_file(path)}
@@ -147,6 +162,7 @@ def planner() -> SB3Planner:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--algo", choices=ALGOS, default="td3")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int, default=600)
     ap.add_argument("--worlds", default="data/worlds/train")
@@ -155,7 +171,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    print(json.dumps(train(args.seed, args.episodes, args.out, args.worlds)))
+    print(json.dumps(train(args.seed, args.episodes, args.out, args.worlds, args.algo)))
 
 
 if __name__ == "__main__":

@@ -36,7 +36,8 @@ def test_sb3_dqn_on_discrete(tiny_set):
     env.close()
 
 
-def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tmp_path, monkeypatch):
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tmp_path, monkeypatch, algo):
     """examples/sb3_td3.py end to end at a tiny budget: train (its goal-ending HER buffer and
     NormalisedGoals), save, then `crane eval --planner examples.sb3_td3:planner` in two workers."""
     import json
@@ -49,8 +50,8 @@ def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tm
     from examples.sb3_td3 import MODEL_ENV, train
 
     out = tmp_path / "sb3"
-    meta = train(0, 3, out, str(tiny_set / "train"))
-    assert meta["episodes"] == 3 and (out / "sb3_policy.zip").is_file()
+    meta = train(0, 3, out, str(tiny_set / "train"), algo)
+    assert meta["episodes"] == 3 and meta["algo"] == algo and (out / "sb3_policy.zip").is_file()
     assert json.loads((out / "sb3.json").read_text())["timesteps"] == meta["timesteps"]
     monkeypatch.setenv(MODEL_ENV, str(out))
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # examples/ imports from the project root
@@ -59,3 +60,4 @@ def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tm
     assert res.exit_code == 0, res.output
     trials = pd.read_parquet(out / "eval" / "trials.parquet")
     assert len(trials) == 4 and set(trials["outcome"]) <= {"reached", "collision", "timeout"}
+    assert json.loads((out / "eval" / "summary.json").read_text())["policy"]["name"] == f"sb3-{algo}"
