@@ -389,7 +389,7 @@ READ_CASES = [
     Case("set-zero-ray-threads", SET_ARGS + ["env.lidar.ray_threads=0"], "ray_threads"),
     Case("set-epsilon-above-one", SET_ARGS + ["epsilon_start=3"], "epsilon_start"),
     Case("set-env-max-steps", SET_ARGS + ["env.max_steps=50"], "set max_steps instead"),
-    Case("set-negative-look-ahead", SET_ARGS + ["env.clearance_ahead=-2"], "env.clearance_ahead"),
+    Case("set-retired-look-ahead", SET_ARGS + ["env.clearance_ahead=8"], "removed after it measured worse"),
     # policy.json, state.json, config.json
     Case("policy-unknown-algo", EV0 + ["{ws}/w/test"], "algo",
          setup=_policy_json(lambda d: d.__setitem__("algo", "ppo"))),

@@ -181,12 +181,12 @@ def test_pooling_groups_by_config_minus_seed(tmp_path):
 
 
 def test_a_setting_added_since_pools_at_its_default(tmp_path):
-    """A run saved before env.clearance_ahead existed ran with it off: it pools with a run that
-    records 0, not with one that records 8."""
+    """A run saved before policy_weights existed wrote the online networks, the setting's default:
+    it pools with a run that records "online", not with one that records "target"."""
     t = trials_frame(np.ones(20, bool), 1)
     before = write_eval(tmp_path, "a-s0", t, seed=0)
-    off = write_eval(tmp_path, "a-s1", t, seed=1, config={"env": {"clearance_ahead": 0}})
-    on = write_eval(tmp_path, "a-s2", t, seed=2, config={"env": {"clearance_ahead": 8}})
+    off = write_eval(tmp_path, "a-s1", t, seed=1, config={"policy_weights": "online"})
+    on = write_eval(tmp_path, "a-s2", t, seed=2, config={"policy_weights": "target"})
     rows = pool_rows([load_run_eval(r) for r in (before, off, on)])
     assert [len(r.members) for r in rows] == [2, 1]
 

@@ -271,7 +271,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "env.reward.goal_tolerance": Range(0, 1000, lo_open=True),
     "env.max_steps": Range(1, 100_000), "env.safety_distance": Range(0, 100), "env.speed_floor": UNIT,
     "env.moving_threshold": UNIT, "env.clearance_horizon": Range(0, 1000, lo_open=True),
-    "env.randomize_phase": ANY, "env.clearance_ahead": Range(0, 50),
+    "env.randomize_phase": ANY,
 }
 
 

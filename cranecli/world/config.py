@@ -134,16 +134,15 @@ class EnvConfig:
     # Clearance is reported up to this distance (getClosestPoints search radius).
     clearance_horizon: float = 15.0
     randomize_phase: bool = True
-    # Beyond the paper, off at 0: K > 0 adds to the observation, for each operation and direction,
-    # how many of the next K max-speed steps the current scan predicts stay clear (the lidar shield's
-    # computation, safety.free_steps), over K. Derived from the scan alone: no privileged knowledge.
-    clearance_ahead: int = 0
+    # Look-ahead features in the observation (the scan's predicted clear steps per operation and
+    # direction) trained worse and are gone (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"clearance_ahead": 0}
 
     @property
     def state_dim(self) -> int:
         """Width of the observation's state part after the scan: the joints in [0, 1] and the previous
-        signed motion (3 + 3), then the 6 look-ahead features when clearance_ahead is on."""
-        return 6 + (6 if self.clearance_ahead else 0)
+        signed motion (3 + 3)."""
+        return 6
 
 
 def to_dict(obj: Any) -> Any:

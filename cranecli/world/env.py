@@ -4,9 +4,7 @@ Observation (a Dict, the GoalEnv convention, HER-ready):
   observation   float32 (2048 + 6,): the 16 x 128 lidar scan normalised to [0, 1] (row-major),
                 then the joints normalised to [0, 1], then the previous step's signed motion of each
                 operation in units of its max step (it carries the previous operation and its sign,
-                which the switch and reversal penalties depend on: without it the state is not Markov);
-                with EnvConfig.clearance_ahead = K > 0, six more: per operation and direction the
-                share of the next K max-speed steps the scan predicts clear (safety.free_steps).
+                which the switch and reversal penalties depend on: without it the state is not Markov).
   achieved_goal float32 (3,): the load's joints (theta rad, r m, h m).
   desired_goal  float32 (3,): the goal's joints.
 Goals are in joint space so HER can relabel with any visited position; the networks see the goal
@@ -28,18 +26,11 @@ from gymnasium import spaces
 from . import reward as R
 from .actions import action_space, check_mode, command
 from .config import EnvConfig
-from .kinematics import joints_to_cartesian, lidar_origin
-from .lidar import ray_directions, scan_points
+from .kinematics import joints_to_cartesian
 from .model import Task, World
-from .safety import free_steps
 from .scene import Scene
 from .tasks import TaskSource, task_source
 
-
-# The look-ahead features count a step clear when the scan predicts at least this clearance (the
-# default safety distance plus the shield's default margin). Fixed, so a policy sees features of one
-# definition whatever safety distance it is trained or evaluated under.
-LOOKAHEAD_CLEARANCE = 1.0
 
 # The arguments TowerCraneEnv took before its one task source.
 _OLD_ARGUMENTS = ("world_set", "worlds", "task_mode", "gen_config", "world_seed")
@@ -76,7 +67,6 @@ class TowerCraneEnv(gym.Env):
 
         lid = self.cfg.lidar
         self.n_lidar = lid.rows * lid.columns
-        self._ray_dirs = ray_directions(lid)
         low = np.array(self.crane.low, dtype=np.float32)
         high = np.array(self.crane.high, dtype=np.float32)
         self.observation_space = spaces.Dict({
@@ -169,12 +159,8 @@ class TowerCraneEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         scan = self.scene.scan(self.joints, self.np_random if self.cfg.lidar.noise_std > 0 else None)
         norm_joints = (self.joints - self._low) / (self._high - self._low)
-        parts = [scan.ravel() / self.cfg.lidar.max_range, norm_joints, np.clip(self.prev_motion, -1.0, 1.0)]
-        if self.cfg.clearance_ahead:
-            pts = scan_points(scan, lidar_origin(self.joints, self.crane, self.cfg.lidar.mount_height),
-                              self.cfg.lidar, self._ray_dirs)
-            parts.append(free_steps(pts, self.joints, self.cfg, self.cfg.clearance_ahead, LOOKAHEAD_CLEARANCE))
-        vec = np.concatenate(parts).astype(np.float32)
+        vec = np.concatenate([scan.ravel() / self.cfg.lidar.max_range, norm_joints,
+                              np.clip(self.prev_motion, -1.0, 1.0)]).astype(np.float32)
         return {"observation": vec, "achieved_goal": self.joints.astype(np.float32),
                 "desired_goal": self.goal.astype(np.float32)}
 

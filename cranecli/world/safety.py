@@ -27,39 +27,6 @@ def box_clearance(points: np.ndarray, centres: np.ndarray, half_extents: np.ndar
     return box_box_distance(points[None], 0.0, np.asarray(centres)[:, None], half_extents).min(axis=1)
 
 
-# The six single-operation directions of free_steps, in order: +slew, -slew, +trolley, -trolley,
-# +hoist, -hoist (hoist + is up).
-DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
-
-
-def free_steps(points: np.ndarray, joints: np.ndarray, cfg: EnvConfig, steps: int,
-               required: float) -> np.ndarray:
-    """(6,) for each of DIRECTIONS, how many of the next `steps` max-speed steps of that operation
-    alone keep the load at least `required` metres from every point (N, 3), over `steps`.
-
-    A step beyond a joint limit stays at the limit. Points are what the lidar returned (scan_points):
-    the look-ahead knows what the planner's own sensor knows, as the shield does."""
-    crane = cfg.crane
-    joints = np.asarray(joints, dtype=np.float64)
-    he = np.asarray(crane.load_half_extents)
-    k = np.arange(1, steps + 1, dtype=np.float64)
-    moves = DIRECTIONS[:, None, :] * k[None, :, None] * np.asarray(crane.max_step)  # (6, K, 3)
-    centres = load_centre(clip_joints(joints + moves, crane), crane).reshape(-1, 3)
-    # Only points inside the bounding box of every look-ahead box grown by `required` can matter.
-    lo, hi = centres.min(axis=0) - he - required, centres.max(axis=0) + he + required
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    points = points[((points >= lo) & (points <= hi)).all(axis=1)]
-    if len(points) == 0:
-        return np.ones(6)
-    gap = np.abs(points[None, :, :] - centres[:, None, :])
-    gap -= he
-    np.maximum(gap, 0.0, out=gap)
-    # Squared distances against required^2: the same comparison as box_clearance's, without the roots.
-    clear = (np.einsum("mnk,mnk->mn", gap, gap) >= required * required).all(axis=1).reshape(6, steps)
-    # Leading clear steps: the first blocked one ends the count.
-    return np.where(clear.all(axis=1), steps, np.argmin(clear, axis=1)).astype(np.float64) / steps
-
-
 class LidarShield:
     """Predicted clearance of candidate moves from one scan; `choose` picks among them."""
 
