@@ -20,14 +20,12 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import torch
-
 from cranecli.artifacts import atomic_dir, read_json_object
 from cranecli.errors import CraneError
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import POLICY_WEIGHTS, load_config
 from cranecli.learn.policy import save_policy
-from cranecli.learn.trainer import read_checkpoint_state
+from cranecli.learn.trainer import load_modules, read_checkpoint_state
 
 
 def export(run: Path, weights: str, out: Path) -> Path:
@@ -38,9 +36,7 @@ def export(run: Path, weights: str, out: Path) -> Path:
     meta = read_checkpoint_state(last / "state.json")
     cfg = replace(load_config(meta["config"], str(last / "state.json")), policy_weights=weights)
     agent = make_agent(cfg)
-    blob = torch.load(last / "agent.pt", map_location="cpu", weights_only=True)
-    for name, module in agent.modules().items():
-        module.load_state_dict(blob[f"module.{name}"])
+    load_modules(agent, last / "agent.pt")
     run_config = read_json_object(run / "config.json")
     run_config["exported"] = {"from": str(run), "weights": weights, "episodes": meta["episode"]}
     with atomic_dir(out) as tmp:  # out does not exist: nothing is replaced

@@ -21,7 +21,8 @@ BAR = 0.7  # held-out success (30 tasks, deterministic policy), best of the last
 SEED = 1
 
 
-def train_toy(tmp_path, lr: float, seed: int = SEED, epochs: int = 20) -> list[float]:
+def train_toy(tmp_path, lr: float, seed: int = SEED, epochs: int = 20) -> tuple[list[float], float]:
+    """Held-out success per epoch, and the largest change of any weight over the run."""
     cfg = profile_config("smoke", algo="hybrid-td3", her_strategy="priority", seed=seed)
     cfg = replace(cfg, epochs=epochs, episodes_per_epoch=10, max_steps=50, batch_size=128,
                   updates_per_episode=20, warmup_episodes=10, eval_tasks=30, epsilon_decay_episodes=60,
@@ -29,9 +30,15 @@ def train_toy(tmp_path, lr: float, seed: int = SEED, epochs: int = 20) -> list[f
                   net=NetConfig(channels=(8, 8, 8), lstm_hidden=64, hidden=64, history=2),
                   env=toy_config(50))
     tr = Trainer(cfg, tmp_path, env=make_toy_env("hybrid"), eval_env=make_toy_env("hybrid", held_out=30))
+    start = {k: v.detach().clone() for k, v in _weights(tr.agent).items()}
     tr.run()
     tr.close()
-    return [e["eval_success"] for e in tr.state.evals]
+    moved = max(float((v - start[k]).abs().max()) for k, v in _weights(tr.agent).items())
+    return [e["eval_success"] for e in tr.state.evals], moved
+
+
+def _weights(agent) -> dict:
+    return {f"{m}.{k}": v for m, mod in agent.modules().items() for k, v in mod.state_dict().items()}
 
 
 def learned(evals: list[float]) -> bool:
@@ -40,11 +47,15 @@ def learned(evals: list[float]) -> bool:
 
 @pytest.mark.slow
 def test_hybrid_td3_with_her_learns_the_toy_task(tmp_path):
-    evals = train_toy(tmp_path, lr=1e-3)
+    evals, _ = train_toy(tmp_path, lr=1e-3)
     assert learned(evals), f"held-out success per epoch: {evals}"
 
 
 @pytest.mark.slow
 def test_the_learning_bar_fails_with_a_broken_update(tmp_path):
-    evals = train_toy(tmp_path, lr=0.0)
+    # A zero learning rate leaves every weight (online and target) where it started, so the policy
+    # and its score on the fixed held-out tasks stay what they were after the first epoch: a short
+    # run stands for the learning test's 20 epochs, at a fifth of its time.
+    evals, moved = train_toy(tmp_path, lr=0.0, epochs=4)
+    assert moved < 1e-5, f"a zero learning rate moved a weight by {moved}"
     assert not learned(evals), f"zero learning rate passed the bar: {evals}"

@@ -345,9 +345,7 @@ class Trainer:
     def load_checkpoint(self) -> None:
         src = self.run_dir / "checkpoints" / "last"
         meta = read_checkpoint_state(src / "state.json")
-        blob = torch.load(src / "agent.pt", map_location=self.device, weights_only=True)
-        for k, m in self.agent.modules().items():
-            m.load_state_dict(blob[f"module.{k}"])
+        blob = load_modules(self.agent, src / "agent.pt", self.device)
         for k, o in self.agent.optimizers().items():
             o.load_state_dict(blob[f"optim.{k}"])
         torch.set_rng_state(blob["torch_rng"])
@@ -407,6 +405,14 @@ def clear_run(run_dir: Path) -> None:
 
 STATE_FIELDS = {"episode": int, "epoch": int, "wall": (int, float), "best_eval": (int, float),
                 "agent_updates": int, "rng": dict, "replay_rng": dict, "config": dict}
+
+
+def load_modules(agent, path: Path, device: str = "cpu") -> dict[str, Any]:
+    """Load a checkpoint's network weights (online and target) into `agent`; returns the whole blob."""
+    blob = torch.load(path, map_location=device, weights_only=True)
+    for name, module in agent.modules().items():
+        module.load_state_dict(blob[f"module.{name}"])
+    return blob
 
 
 def read_checkpoint_state(path: Path) -> dict[str, Any]:
