@@ -16,6 +16,7 @@ from safetensors.torch import load_file, save_file
 
 from .. import __version__
 from ..artifacts import atomic_path, json_object_or_none, read_json_object, write_json
+from ..errors import CraneError
 from ..world.config import RetiredSetting, without_retired
 from ..world.safety import LidarShield
 from .agents import make_agent
@@ -142,12 +143,17 @@ class LearnedPlanner:
     def reset(self, env: Any, obs: dict) -> None:
         self.history.reset(obs)
         self._started = False
+        self._held, self._left = None, 0
 
     def act(self, obs: dict) -> Any:
+        if self._left > 0:  # a policy trained with hold k decides every k-th step (TrainConfig.hold_steps)
+            self._left -= 1
+            return self._held
         if self._started:
             self.history.push(obs)
         self._started = True
-        return self.decide(*self.history.window())
+        self._held, self._left = self.decide(*self.history.window()), self.agent.cfg.hold_steps - 1
+        return self._held
 
     def decide(self, lidar, state, achieved, goal) -> Any:
         """The action for this history window: the greedy one, or the shield's pick among the
@@ -171,5 +177,9 @@ def load_policy(run_dir: str | Path, device: str = "cpu",
     """
     torch.set_grad_enabled(True)
     agent, meta = load_agent(run_dir, device)
+    if shield_margin is not None and agent.cfg.hold_steps > 1:
+        # The shield judges one step's action; a held action would go unchecked between decisions.
+        raise CraneError(f"{run_dir} holds each action {agent.cfg.hold_steps} steps (hold_steps): the lidar "
+                              "shield checks every step and takes only policies that decide every step")
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield)

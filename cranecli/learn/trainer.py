@@ -64,19 +64,27 @@ class EpisodeResult:
 
 class ActingAgent:
     """An agent as the episode loop's driver: acts on its scan history (exploring, or uniformly at
-    random in warm-up) and keeps each step's stored action for the replay."""
+    random in warm-up) and keeps each decision's stored action for the replay.
+
+    With `hold` k > 1 it decides at every k-th step and repeats that action in between: the history
+    window, the stored actions and (run_episode) the replay see decision points only."""
 
     def __init__(self, agent, history: History, rng: np.random.Generator, explore: bool,
-                 random_actions: bool = False, epsilon: float = 0.0):
+                 random_actions: bool = False, epsilon: float = 0.0, hold: int = 1):
         self.agent, self.history, self.rng = agent, history, rng
         self.explore, self.random_actions, self.epsilon = explore, random_actions, epsilon
+        self.hold = hold
         self.stored: list[np.ndarray] = []
 
     def reset(self, env: TowerCraneEnv, obs: dict) -> None:
         self.history.reset(obs)
         self.stored = []
+        self._held, self._left = None, 0
 
     def act(self, obs: dict):
+        if self._left > 0:
+            self._left -= 1
+            return self._held
         if self.stored:  # the reset's observation is in the history already
             self.history.push(obs)
         if self.random_actions:
@@ -85,14 +93,34 @@ class ActingAgent:
             action, stored = self.agent.act(*self.history.window(), explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
         self.stored.append(stored)
+        self._held, self._left = action, self.hold - 1
         return action
+
+
+def held_episode(lidar: np.ndarray, state: np.ndarray, achieved: np.ndarray, goal: np.ndarray,
+                 actions: np.ndarray, collision: np.ndarray, cost: np.ndarray, hold: int) -> Episode:
+    """One episode of T env steps as the replay stores it: a transition per decision (every `hold`
+    steps, the last one possibly shorter), its frames at the decision points and the end.
+
+    A transition's collision flag is any of its steps', its cost their sum: the goal-dependent part
+    of the reward (progress, a difference of distances) then sums its steps' exactly, and the
+    replay's reward of a transition equals the sum of its steps' env rewards unless it ends the
+    episode (a collision or the goal then score as that one step does: -collision_penalty or
+    +goal_bonus)."""
+    T = len(collision)
+    starts = np.arange(0, T, hold)
+    frames = np.append(starts, T)
+    if len(actions) != len(starts):
+        raise ValueError(f"{len(actions)} decisions for {T} steps held {hold} each")
+    return Episode(lidar[frames], state[frames], achieved[frames], goal, actions,
+                   np.logical_or.reduceat(collision, starts), np.add.reduceat(cost, starts).astype(np.float32))
 
 
 def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
                 seed: int, explore: bool, random_actions: bool = False, epsilon: float = 0.0,
-                options: dict | None = None) -> EpisodeResult:
+                options: dict | None = None, hold: int = 1) -> EpisodeResult:
     """Play one episode; return it in replay form with its statistics."""
-    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon)
+    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon, hold)
     n_lid = history.n_lidar
     lidar, state, ach, colls, costs, switched = [], [], [], [], [], []
 
@@ -106,9 +134,10 @@ def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Gene
             switched.append(int(info["switched"]))
 
     played = play(env, driver, seed, options, watch)
-    ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
-                 np.asarray(driver.stored), np.asarray(colls), np.asarray(costs, dtype=np.float32))
-    return EpisodeResult(ep, played.ret, played.outcome == "reached", played.outcome, len(driver.stored),
+    ep = held_episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
+                      np.asarray(driver.stored), np.asarray(colls, dtype=bool),
+                      np.asarray(costs, dtype=np.float32), hold)
+    return EpisodeResult(ep, played.ret, played.outcome == "reached", played.outcome, len(colls),
                          sum(switched), env.world.world_id, env.task.task_id)
 
 
@@ -205,7 +234,7 @@ class Trainer:
         torch.set_num_threads(1)
         seed = int(self.rng.integers(2**31 - 1))
         warm = self.state.episode < self.cfg.warmup_episodes
-        return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
+        return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True, hold=self.cfg.hold_steps,
                            random_actions=warm, epsilon=self.epsilon())
 
     def _optimise(self) -> dict[str, float]:
@@ -271,7 +300,7 @@ class Trainer:
         rng = np.random.default_rng(0)  # not used by a deterministic policy
         for p in self.eval_plan:
             res = run_episode(self.eval_env, agent, self.history, rng, seed=p["seed"], explore=False,
-                              options={"world_id": p["world_id"], "task_id": p["task_id"]})
+                              options={"world_id": p["world_id"], "task_id": p["task_id"]}, hold=self.cfg.hold_steps)
             outcomes.append(res.outcome)
             rets.append(res.ret)
             steps.append(res.steps)
