@@ -12,8 +12,10 @@ Evaluate with the paper's protocol and compare like any run:
     crane compare runs/reference/td3 runs/sb3-td3-s0 --no-pool
 
 What it takes for SB3 to get the right rewards and to learn: `copy_info_dict=True` (the relabelled
-rewards need each step's info; without it compute_reward raises) and `NormalisedGoals` (goals in
-[0, 1] beside the lidar's [0, 1], where raw radians and metres saturated the actor).
+rewards need each step's info; without it compute_reward raises), `NormalisedGoals` (goals in
+[0, 1] beside the lidar's [0, 1], where raw radians and metres saturated the actor), and
+`crane_inputs()`, the features extractor that feeds the MLPs the lidar as proximity (0 where nothing is
+in range) and the goal relative to the load (examples/README.md says why).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cranecli.world.config import EnvConfig
 from cranecli.world.env import TowerCraneEnv
 from cranecli.world.tasks import GeneratedTasks
 from cranecli.world.wrappers import NormalisedGoals
@@ -70,6 +73,62 @@ def goal_ending_her_buffer():
     return GoalEndingHerReplayBuffer
 
 
+def crane_inputs():
+    """SB3's CombinedExtractor with two changes to what the MLPs see (examples/README.md):
+
+    - the lidar as proximity, 1 - range / max_range: 0 where nothing is within range. The env's
+      scan is range / max_range, 1.0 on about 84% of the rays (measured on 1,048 random-action steps
+      of data/worlds/train, mean 0.94). 2,048 inputs that sit near 1 act as one bias repeated 2,048
+      times: Adam moves every one of their weights by about the learning rate at each step, in the
+      same direction, so the first layer's pre-activations jumped by ~0.25 per update from the lidar
+      weights against ~0.0004 from the goal weights, and the goal never reached dQ/da. As proximity
+      the empty rays are exact zeros and their weights get no gradient.
+    - the goal relative to the load, computed in the network from the (relabelled) goals:
+      sign(g - a), g - a and clip(5 (g - a), -1, 1) on the [0, 1] goals of NormalisedGoals (crane's
+      own networks see the relative goal, cranecli/learn/networks.py::goal_features).
+
+    A function so that SB3 (an optional dependency) is imported only when the recipe is used; the
+    class is made once and is the module attribute `examples.sb3_td3.CraneInputs` (module
+    `__getattr__`), the name a saved policy gives it."""
+    global _CRANE_INPUTS
+    if _CRANE_INPUTS is not None:
+        return _CRANE_INPUTS
+    import torch
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+
+    class _CraneInputs(CombinedExtractor):
+        def __init__(self, observation_space, n_lidar: int | None = None):
+            super().__init__(observation_space)
+            state_dim = EnvConfig().state_dim
+            width = observation_space["observation"].shape[0]
+            self.n_lidar = width - state_dim if n_lidar is None else n_lidar
+            if not 0 < self.n_lidar <= width:
+                raise ValueError(f"CraneInputs: {self.n_lidar} lidar values in an observation of width {width}")
+            self._features_dim += 9
+
+        def forward(self, observations):
+            obs = observations["observation"]
+            lidar = 1.0 - obs[:, : self.n_lidar]
+            ag, g = observations["achieved_goal"], observations["desired_goal"]
+            d = g - ag
+            return torch.cat([ag, g, lidar, obs[:, self.n_lidar:],
+                              torch.sign(d), d, torch.clamp(5.0 * d, -1.0, 1.0)], dim=1)
+
+    _CraneInputs.__name__ = _CraneInputs.__qualname__ = "CraneInputs"
+    _CraneInputs.__module__ = __name__
+    _CRANE_INPUTS = _CraneInputs
+    return _CRANE_INPUTS
+
+
+_CRANE_INPUTS = None
+
+
+def __getattr__(name: str):
+    if name == "CraneInputs":  # what unpickling a saved policy looks up
+        return crane_inputs()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def make_env(worlds: str) -> NormalisedGoals:
     return NormalisedGoals(TowerCraneEnv(GeneratedTasks.over(worlds), action_mode="continuous"))
 
@@ -101,7 +160,12 @@ def train(seed: int, episodes: int, out: Path, worlds: str, algo: str = "td3") -
                   # update of 256 per step, costs 5-8x the updates for the same episodes)
                   train_freq=(1, "episode"), gradient_steps=20,
                   learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
-                  policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
+                  # SAC's default rate. At TD3's default 1e-3 the actor's tanh pre-activations passed
+                  # 20 within 21 actor updates (its gradient then below Adam's epsilon), before the
+                  # critic's dQ/da depended on the goal; at 3e-4 it came off the bounds (README)
+                  learning_rate=3e-4,
+                  policy_kwargs=dict(net_arch=[256, 256], features_extractor_class=crane_inputs()),
+                  seed=seed, device="cpu", verbose=0)
     if algo == "td3":
         model = TD3("MultiInputPolicy", env, action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)), **shared)
     else:  # SAC's entropy term keeps its squashed Gaussian off the bounds (its default, auto-tuned)
@@ -175,4 +239,11 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # Run as a script, this file is `__main__`; a policy saved from here would name
+    # `__main__.CraneInputs`, which `crane eval` cannot import. Train through the module instead.
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from examples.sb3_td3 import main as module_main
+
+    module_main()

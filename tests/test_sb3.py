@@ -61,3 +61,48 @@ def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tm
     trials = pd.read_parquet(out / "eval" / "trials.parquet")
     assert len(trials) == 4 and set(trials["outcome"]) <= {"reached", "collision", "timeout"}
     assert json.loads((out / "eval" / "summary.json").read_text())["policy"]["name"] == f"sb3-{algo}"
+
+
+def test_crane_inputs_feed_proximity_lidar_and_the_relative_goal(tiny_set):
+    """examples/sb3_td3.py's features extractor: the env's scan as 1 - range (empty rays exactly 0),
+    the state unchanged, both goals and sign / difference / 5 x difference of goal minus load."""
+    import torch
+    from stable_baselines3.common.preprocessing import preprocess_obs
+
+    from examples.sb3_td3 import crane_inputs, make_env
+
+    env = make_env(str(tiny_set / "train"))
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(np.array([0.5, -0.5, 0.5], dtype=np.float32))
+    ext = crane_inputs()(env.observation_space)
+    n = env.unwrapped.n_lidar
+    assert ext.n_lidar == n and ext.features_dim == n + env.unwrapped.cfg.state_dim + 6 + 9
+    batch = preprocess_obs({k: torch.as_tensor(v)[None] for k, v in obs.items()}, env.observation_space)
+    f = ext(batch)[0].numpy()
+    ag, g = obs["achieved_goal"], obs["desired_goal"]
+    np.testing.assert_allclose(f[:3], ag)
+    np.testing.assert_allclose(f[3:6], g)
+    lidar = f[6:6 + n]
+    np.testing.assert_allclose(lidar, 1.0 - obs["observation"][:n], atol=1e-6)
+    assert np.all(lidar[obs["observation"][:n] >= 1.0] == 0.0)  # nothing in range: an exact zero
+    np.testing.assert_allclose(f[6 + n:6 + n + 6], obs["observation"][n:])
+    d = g - ag
+    np.testing.assert_allclose(f[-9:], np.concatenate([np.sign(d), d, np.clip(5 * d, -1, 1)]), atol=1e-6)
+    env.close()
+
+
+def test_a_policy_saved_by_the_script_loads_where_crane_eval_imports_the_recipe(tiny_set, tmp_path):
+    """`python examples/sb3_td3.py` runs the file as __main__; its saved policy must still name
+    examples.sb3_td3.CraneInputs, which the planner (another process) can import."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "run"
+    subprocess.run([sys.executable, str(root / "examples" / "sb3_td3.py"), "--episodes", "2",
+                    "--worlds", str(tiny_set / "train"), "--out", str(out)], check=True, cwd=tmp_path)
+    code = ("from examples.sb3_td3 import SB3Planner; p = SB3Planner(%r); "
+            "print(type(p.model.actor.features_extractor).__module__)" % str(out))
+    res = subprocess.run([sys.executable, "-c", code], check=True, cwd=root, capture_output=True, text=True)
+    assert res.stdout.strip() == "examples.sb3_td3"
