@@ -40,6 +40,12 @@ class NetConfig:
     # LayerNorm before each hidden ReLU of the critic and actor heads (as RLPD and CrossQ use it to
     # keep TD targets from drifting); the encoder stays as the paper's.
     layer_norm: bool = False
+    # The trunk sees each ray as proximity, 1 - range / max_range, instead of range / max_range: the
+    # same function class (the first conv's bias absorbs the constant), but a ray with nothing in
+    # range is an exact zero, so empty space (most rays) feeds no weight and, at the zero-bias
+    # start, no feature. With range inputs near 1 on most rays, Adam moves their weights all alike,
+    # one bias repeated over the scan: what kept SB3's MLPs from seeing the goal (examples/README.md).
+    lidar_proximity: bool = False
     # The nearest obstacle per azimuth sector as an extra input trained worse and is gone
     # (docs/experiments.md).
     RETIRED: ClassVar[dict[str, Any]] = {"lidar_sectors": 0}
@@ -257,6 +263,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY, "net.layer_norm": ANY,
+    "net.lidar_proximity": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
     "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,
