@@ -61,7 +61,7 @@ def reference_forward(enc: Encoder, lidar: torch.Tensor, vec: torch.Tensor) -> t
 def reference_multipass(q: MultiPassQ, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """MP-DQN as written: every pass through the whole head on [z, x masked to x_k]."""
     B = h.shape[0]
-    z = F.relu(q.state_norm(q.state_fc(h)))
+    z = F.relu(q.state_fc(h))
     xm = x[:, None, :] * q.eye[None]
     zz = z[:, None, :].expand(B, q.n, z.shape[-1])
     return torch.diagonal(q.head(torch.cat([zz, xm], dim=-1)), dim1=1, dim2=2)
@@ -174,45 +174,6 @@ def test_policy_weights_keep_their_names_and_shapes():
         enc = agent.encoder.state_dict()
         assert {"lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0"} <= enc.keys()
         assert not any("seen" in k for k in enc)
-
-
-@pytest.mark.parametrize("algo", ["hybrid-td3", "td3"])
-def test_layer_norm_heads_equal_the_reference_and_normalise(algo):
-    """With net.layer_norm the fast multi-pass critic still equals MP-DQN as written (each pass
-    normalised on its own), and every hidden layer of the critic and actor heads feeds its ReLU
-    zero-mean, unit-variance pre-activations per sample."""
-    cfg = small_cfg(algo)
-    cfg = replace(cfg, net=replace(cfg.net, layer_norm=True))
-    fast, ref = _pair(cfg)
-    batch = fixed_batch(fast, size=64)
-    seen: list[torch.Tensor] = []
-    norms = [m for name in ("q1", "q2", "actor") for m in fast.modules()[name].modules()
-             if isinstance(m, torch.nn.LayerNorm)]
-    # two per critic (hybrid: the state layer and the head's hidden layer; td3: its two hidden
-    # layers) and two in the actor
-    assert len(norms) == 6
-    hooks = [m.register_forward_hook(lambda m, i, o: seen.append(o.detach())) for m in norms]
-    lid, vec = fast.inputs.batch(batch, "obs_")
-    with torch.no_grad():
-        h = fast.encoder(lid, vec)
-        fast.q1(h, torch.rand(h.shape[0], 3) * 2 - 1)
-        fast.actor(h)
-    for hk in hooks:
-        hk.remove()
-    assert len(seen) == 4  # q1's two and the actor's two
-    for o in seen:
-        assert torch.allclose(o.mean(-1), torch.zeros(()), atol=1e-4)
-        assert torch.allclose(o.var(-1, unbiased=False), torch.ones(()), atol=1e-2)
-
-    # (fresh LayerNorms: unit gain, zero bias.) Through an update the fast path equals the reference.
-    torch.manual_seed(0)
-    out_fast = fast.update(batch)
-    torch.manual_seed(0)
-    out_ref = ref.update(batch)
-    for k in out_ref:
-        assert out_fast[k] == pytest.approx(out_ref[k], rel=1e-4, abs=1e-6), k
-    g_fast, g_ref = _grads(fast), _grads(ref)
-    assert not [k for k in g_ref if not _close(g_fast[k], g_ref[k])]
 
 
 def test_smoke_residual_trunk_trains_at_one_thread():

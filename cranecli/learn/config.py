@@ -37,18 +37,15 @@ class NetConfig:
     # speed that lands the last step) is an option: it cured the priority run's near-goal timeouts
     # but the near and none runs trained worse with it (README, departures).
     goal_scales: tuple[float, ...] = (25.0, 5.0)
-    # LayerNorm before each hidden ReLU of the critic and actor heads (as RLPD and CrossQ use it to
-    # keep TD targets from drifting); the encoder stays as the paper's.
-    layer_norm: bool = False
     # The trunk sees each ray as proximity, 1 - range / max_range, instead of range / max_range: the
     # same function class (the first conv's bias absorbs the constant), but a ray with nothing in
     # range is an exact zero, so empty space (most rays) feeds no weight and, at the zero-bias
     # start, no feature. With range inputs near 1 on most rays, Adam moves their weights all alike,
     # one bias repeated over the scan: what kept SB3's MLPs from seeing the goal (examples/README.md).
     lidar_proximity: bool = False
-    # The nearest obstacle per azimuth sector as an extra input trained worse and is gone
-    # (docs/experiments.md).
-    RETIRED: ClassVar[dict[str, Any]] = {"lidar_sectors": 0}
+    # The nearest obstacle per azimuth sector as an extra input, and a LayerNorm in the critic and
+    # actor heads, trained worse and are gone (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"lidar_sectors": 0, "layer_norm": False}
 
 
 @dataclass(frozen=True)
@@ -262,7 +259,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
     "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
-    "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY, "net.layer_norm": ANY,
+    "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
     "net.lidar_proximity": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),

@@ -225,14 +225,12 @@ class Encoder(nn.Module):
         return torch.stack(rows) + F.linear(vec, self._w_vec, self._bias)
 
 
-def mlp(sizes: list[int], out_act: nn.Module | None = None, layer_norm: bool = False) -> nn.Sequential:
-    """Linear layers with ReLU between them (a LayerNorm before each ReLU with `layer_norm`)."""
+def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
+    """Linear layers with ReLU between them."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         if i < len(sizes) - 2:
-            if layer_norm:
-                layers.append(nn.LayerNorm(sizes[i + 1]))
             layers.append(nn.ReLU())
     if out_act is not None:
         layers.append(out_act)
@@ -246,24 +244,23 @@ class MultiPassQ(nn.Module):
     sees all three speeds in every Q_k did not learn on the simplified task (0.06 vs 0.91 success).
     """
 
-    def __init__(self, in_dim: int, hidden: int, n_ops: int = 3, layer_norm: bool = False):
+    def __init__(self, in_dim: int, hidden: int, n_ops: int = 3):
         super().__init__()
         self.n = n_ops
         self.state_fc = nn.Linear(in_dim, hidden)
-        self.state_norm = nn.LayerNorm(hidden) if layer_norm else nn.Identity()
-        self.head = mlp([hidden + n_ops, hidden, n_ops], layer_norm=layer_norm)
+        self.head = mlp([hidden + n_ops, hidden, n_ops])
         self.register_buffer("eye", torch.eye(n_ops))
 
     def forward(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """h (B, in), x (B, 3) -> Q (B, 3)."""
-        z = F.relu(self.state_norm(self.state_fc(h)))
+        z = F.relu(self.state_fc(h))
         # Pass k feeds [z, x_k e_k] to the head's first layer W = [W_z, W_x]: W_z z + b is the same
         # for all passes (computed once), and pass k adds x_k W_x[:, k].
         first = self.head[0]
         w_z, w_x = first.weight[:, : -self.n], first.weight[:, -self.n:]
         shared = F.linear(z, w_z, first.bias)  # (B, hidden)
         pre = shared[:, None, :] + x[:, :, None] * w_x.t()[None]  # (B, 3 passes, hidden)
-        q = self.head[1:](pre)  # (B, 3 passes, 3); a LayerNorm normalises each pass on its own
+        q = self.head[1:](pre)  # (B, 3 passes, 3)
         return torch.diagonal(q, dim1=1, dim2=2)  # Q_k from pass k
 
 

@@ -93,8 +93,8 @@ class TwinCriticNets:
         self.cfg = cfg
         self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(env, n.goal_scales))
         h = self.encoder.out_dim
-        self.q1, self.q2 = (make_q(h, n.hidden, layer_norm=n.layer_norm) for _ in range(2))
-        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh(), layer_norm=n.layer_norm)
+        self.q1, self.q2 = (make_q(h, n.hidden) for _ in range(2))
+        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
         init_orthogonal(self.encoder)
         init_orthogonal(self.q1, last_gain=1.0)
         init_orthogonal(self.q2, last_gain=1.0)

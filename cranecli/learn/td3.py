@@ -35,9 +35,9 @@ class ActionQ(nn.Module):
     """Q(s, x) of the whole action x from the encoder features h: one value (each of the twin
     critics is one)."""
 
-    def __init__(self, in_dim: int, hidden: int, action_dim: int = 3, layer_norm: bool = False):
+    def __init__(self, in_dim: int, hidden: int, action_dim: int = 3):
         super().__init__()
-        self.net = mlp([in_dim + action_dim, hidden, hidden, 1], layer_norm=layer_norm)
+        self.net = mlp([in_dim + action_dim, hidden, hidden, 1])
 
     def forward(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """h (B, in), x (B, 3) -> (B,)."""
