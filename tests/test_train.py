@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -210,3 +211,20 @@ def test_export_policy_writes_the_checkpoint_weights(tiny_set, tmp_path):
     a, _ = load_agent(tmp_path / "o")  # crane's own loader takes it
     with pytest.raises(FileExistsError):
         mod.export(run, "online", tmp_path / "o")
+
+
+def test_resume_starts_again_a_run_stopped_before_its_first_checkpoint(tiny_set, tmp_path):
+    """A run killed in its first epoch holds only config.json: --resume (alone or with --seeds)
+    starts it again, where it used to refuse both with and without --resume."""
+    first = tmp_path / "first"
+    assert smoke(tiny_set, first).exit_code == 0
+    for name in ("one", "many-s0"):
+        (tmp_path / name).mkdir()
+        shutil.copy(first / "config.json", tmp_path / name / "config.json")
+    res = smoke(tiny_set, tmp_path / "one", "--resume")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "one" / "checkpoints" / "last" / "state.json").is_file()
+    res = smoke(tiny_set, tmp_path / "many", "--seeds", "0", "--resume")
+    assert res.exit_code == 0, res.output
+    assert "seed 0: resuming" in res.output
+    assert (tmp_path / "many-s0" / "policy.safetensors").is_file()

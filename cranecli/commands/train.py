@@ -40,8 +40,11 @@ def train_seeds(argv: list[str], run: Path, seeds: list[int], parallel: int, res
 
     A child process per run (rather than a loop in this one) keeps every run exactly what a plain
     `crane train --seed S --run NAME-sS` makes, torch threads and RNG state included. With
-    --resume, a seed whose run has a checkpoint resumes and the others start."""
+    --resume, a seed whose run has a checkpoint resumes, one stopped before its first checkpoint
+    starts again, and the others start."""
     import subprocess
+
+    from ..learn.run_folder import never_checkpointed
 
     base = list(argv)  # the options every seed shares
     run.parent.mkdir(parents=True, exist_ok=True)
@@ -52,7 +55,8 @@ def train_seeds(argv: list[str], run: Path, seeds: list[int], parallel: int, res
         while pending and len(running) < parallel:
             s = pending.pop(0)
             target = run.with_name(f"{run.name}-s{s}")
-            again = resume and (target / "checkpoints" / "last" / "state.json").is_file()
+            again = resume and ((target / "checkpoints" / "last" / "state.json").is_file()
+                                or never_checkpointed(target))
             cmd = [sys.executable, "-m", "cranecli.cli", "train", *base, "--seed", str(s),
                    "--run", str(target), *(["--resume"] if again else [])]
             log = open(run.with_name(f"{run.name}-s{s}.log"), "a") if parallel > 1 else None

@@ -16,6 +16,15 @@ from .config import TrainConfig, load_config
 from .trainer import Trainer, TrainingDiverged, clear_run, is_run_folder, read_checkpoint_state
 
 
+def never_checkpointed(run_dir: Path) -> bool:
+    """A run folder that holds its config.json and nothing else crane writes later (no checkpoint,
+    table or policy): a run stopped before its first checkpoint, which --resume starts again."""
+    if not (run_dir / "config.json").is_file():
+        return False
+    return all(p.name in ("config.json", LOCK_FILE) or p.name.startswith(".config.json.")
+               for p in run_dir.iterdir())
+
+
 def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds: Path | None,
                 resume: bool, force: bool, command: str,
                 on_episode: Callable[[dict[str, Any]], None] | None = None,
@@ -27,6 +36,9 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds
     check_run_dir(run_dir)
     train_set = load_set(train_worlds)
     eval_set = load_set(eval_worlds) if eval_worlds is not None else None
+    if resume and never_checkpointed(run_dir):
+        clear_run(run_dir)  # killed before its first checkpoint: nothing to keep, it starts again
+        resume = False
     if resume:
         cfg = _resume_config(cfg, run_dir, train_set, eval_set, expect or {})
     elif run_dir.exists() and any(p.name != LOCK_FILE for p in run_dir.iterdir()):
