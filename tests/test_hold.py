@@ -1,5 +1,5 @@
 """Holding each decision for k steps (TrainConfig.hold_steps): acting, the replay's transitions and
-their rewards, the saved policy, a training run, and the shield's refusal.
+their rewards, the saved policy, a training run, and a held policy behind the shield.
 
 On the numpy toy crane (tests/toy.py) with the smoke profile's tiny networks.
 """
@@ -139,11 +139,60 @@ def test_training_with_hold_runs_and_its_policy_loads(tmp_path):
     assert load_policy(tmp_path / "run").agent.cfg.hold_steps == 3
 
 
-def test_the_shield_refuses_a_held_policy_in_one_sentence(tmp_path):
+class FixedShield:
+    """A stand-in for LidarShield that predicts a set clearance for every action (`clear`, which a
+    test changes between steps) and picks the greedy candidate."""
+
+    required = 1.0
+
+    def __init__(self):
+        self.clear, self.checked = 2.0, []
+
+    def clearances(self, scan, joints, action_mode, actions):
+        self.checked.append(actions[0])
+        return np.full(len(actions), self.clear)
+
+    def choose(self, scan, joints, action_mode, actions, scores, tiers):
+        greedy = int(np.flatnonzero(tiers == 0)[np.argmax(scores[tiers == 0])])
+        return greedy, self.clearances(scan, joints, action_mode, actions)
+
+
+def shielded_run(tmp_path, unsafe_at: set[int], steps: int = 7):
+    """A held policy (k = 3) behind FixedShield for `steps` steps, the clearance below the required
+    one at the steps in `unsafe_at`: the steps where it decided, and the planner."""
+    cfg = small_cfg(hold=3)
+    save_policy(agent_for(cfg), tmp_path, {"episodes": 0}, "online")
+    planner = load_policy(tmp_path)
+    planner.shield = shield = FixedShield()
+    env = make_toy_env("hybrid", max_steps=MAX_STEPS)
+    obs, _ = env.reset(seed=2)
+    planner.reset(env, obs)
+    decided, real = [], planner.decide
+    for t in range(steps):
+        shield.clear = 0.5 if t in unsafe_at else 2.0
+        planner.decide = lambda *w, t=t: decided.append(t) or real(*w)
+        obs, _, term, trunc, _ = env.step(planner.act(obs))
+        assert not (term or trunc)
+    env.close()
+    return decided, planner
+
+
+def test_behind_the_shield_a_held_action_stands_while_it_is_predicted_clear(tmp_path):
+    decided, planner = shielded_run(tmp_path, unsafe_at=set())
+    assert decided == [0, 3, 6]
+    assert planner.interventions == 0
+
+
+def test_behind_the_shield_a_held_action_predicted_unsafe_is_decided_anew(tmp_path):
+    decided, planner = shielded_run(tmp_path, unsafe_at={1})
+    assert decided == [0, 1, 4]  # step 1 decides again and starts a new hold of 3
+    assert planner.interventions == 1
+
+
+def test_a_held_policy_evaluates_behind_the_shield(tmp_path):
     cfg = small_cfg(hold=3)
     save_policy(agent_for(cfg), tmp_path / "pol", {"episodes": 0}, "online")
     res = CliRunner().invoke(app, ["eval", "--policy", str(tmp_path / "pol"), "--trials", "2",
                                    "--shield", "0.5", "--worlds", "data/worlds/test"])
-    assert res.exit_code != 0
-    assert "holds each action 3 steps" in res.output and "Traceback" not in res.output
-    assert not (tmp_path / "pol" / "eval-shield").exists()
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "pol" / "eval-shield").is_dir()

@@ -16,12 +16,11 @@ from safetensors.torch import load_file, save_file
 
 from .. import __version__
 from ..artifacts import atomic_path, json_object_or_none, read_json_object, write_json
-from ..errors import CraneError
 from ..world.config import RetiredSetting, without_retired
 from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import ALGOS, POLICY_WEIGHTS, TrainConfig, load_config
-from .history import History
+from .history import ActionHold, History
 
 FORMAT_VERSION = 1
 
@@ -125,7 +124,9 @@ class LearnedPlanner:
     With a `shield` (world/safety.py, beyond the paper) each decision is the best of the agent's
     candidate actions (`agent.candidates`: its greedy action and a few alternatives, each with a
     score) that the current scan predicts stays clear; `interventions` counts the decisions where
-    that differed from the greedy one.
+    that differed from the greedy one. A policy trained with hold k (TrainConfig.hold_steps)
+    decides every k-th step; behind the shield a held action stands only while each step's scan
+    predicts it clear, and a step where it does not decides anew (an intervention too).
     """
 
     def __init__(self, agent, meta: dict[str, Any], shield: LidarShield | None = None):
@@ -139,21 +140,29 @@ class LearnedPlanner:
         self.history = History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
         self._rng = np.random.default_rng(0)  # unused by a deterministic policy; the API wants one
         self.interventions = 0
+        self.hold = ActionHold(agent.cfg.hold_steps)
 
     def reset(self, env: Any, obs: dict) -> None:
         self.history.reset(obs)
         self._started = False
-        self._held, self._left = None, 0
+        self.hold.reset()
 
     def act(self, obs: dict) -> Any:
-        if self._left > 0:  # a policy trained with hold k decides every k-th step (TrainConfig.hold_steps)
-            self._left -= 1
-            return self._held
+        if not self.hold.due() and self._held_stays_clear(obs):
+            return self.hold.repeat()
         if self._started:
             self.history.push(obs)
         self._started = True
-        self._held, self._left = self.decide(*self.history.window()), self.agent.cfg.hold_steps - 1
-        return self._held
+        return self.hold.start(self.decide(*self.history.window()))
+
+    def _held_stays_clear(self, obs: dict) -> bool:
+        if self.shield is None:
+            return True
+        scan = self.history.scan(obs).reshape(self._scan_shape) * self._max_range
+        clear = self.shield.clearances(scan, np.asarray(obs["achieved_goal"]), self.action_mode, [self.hold.action])
+        stays = bool(clear[0] >= self.shield.required)
+        self.interventions += int(not stays)
+        return stays
 
     def decide(self, lidar, state, achieved, goal) -> Any:
         """The action for this history window: the greedy one, or the shield's pick among the
@@ -177,9 +186,5 @@ def load_policy(run_dir: str | Path, device: str = "cpu",
     """
     torch.set_grad_enabled(True)
     agent, meta = load_agent(run_dir, device)
-    if shield_margin is not None and agent.cfg.hold_steps > 1:
-        # The shield judges one step's action; a held action would go unchecked between decisions.
-        raise CraneError(f"{run_dir} holds each action {agent.cfg.hold_steps} steps (hold_steps): the lidar "
-                              "shield checks every step and takes only policies that decide every step")
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield)

@@ -39,7 +39,7 @@ from ..world.tasks import GeneratedTasks, StoredTasks
 from .agents import make_agent
 from .parts import linear_schedule
 from .config import TrainConfig
-from .history import History
+from .history import ActionHold, History
 from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
 
@@ -73,18 +73,17 @@ class ActingAgent:
                  random_actions: bool = False, epsilon: float = 0.0, hold: int = 1):
         self.agent, self.history, self.rng = agent, history, rng
         self.explore, self.random_actions, self.epsilon = explore, random_actions, epsilon
-        self.hold = hold
+        self.hold = ActionHold(hold)
         self.stored: list[np.ndarray] = []
 
     def reset(self, env: TowerCraneEnv, obs: dict) -> None:
         self.history.reset(obs)
         self.stored = []
-        self._held, self._left = None, 0
+        self.hold.reset()
 
     def act(self, obs: dict):
-        if self._left > 0:
-            self._left -= 1
-            return self._held
+        if not self.hold.due():
+            return self.hold.repeat()
         if self.stored:  # the reset's observation is in the history already
             self.history.push(obs)
         if self.random_actions:
@@ -93,8 +92,7 @@ class ActingAgent:
             action, stored = self.agent.act(*self.history.window(), explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
         self.stored.append(stored)
-        self._held, self._left = action, self.hold - 1
-        return action
+        return self.hold.start(action)
 
 
 def held_episode(lidar: np.ndarray, state: np.ndarray, achieved: np.ndarray, goal: np.ndarray,
@@ -234,8 +232,8 @@ class Trainer:
         torch.set_num_threads(1)
         seed = int(self.rng.integers(2**31 - 1))
         warm = self.state.episode < self.cfg.warmup_episodes
-        return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True, hold=self.cfg.hold_steps,
-                           random_actions=warm, epsilon=self.epsilon())
+        return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
+                           random_actions=warm, epsilon=self.epsilon(), hold=self.cfg.hold_steps)
 
     def _optimise(self) -> dict[str, float]:
         if self.replay.n_transitions < self.cfg.batch_size:
@@ -299,8 +297,9 @@ class Trainer:
         outcomes, rets, steps = [], [], []
         rng = np.random.default_rng(0)  # not used by a deterministic policy
         for p in self.eval_plan:
+            lift = {"world_id": p["world_id"], "task_id": p["task_id"]}
             res = run_episode(self.eval_env, agent, self.history, rng, seed=p["seed"], explore=False,
-                              options={"world_id": p["world_id"], "task_id": p["task_id"]}, hold=self.cfg.hold_steps)
+                              options=lift, hold=self.cfg.hold_steps)
             outcomes.append(res.outcome)
             rets.append(res.ret)
             steps.append(res.steps)
