@@ -10,7 +10,6 @@ lidar gates) is checked against the reference too, also after the weights change
 from __future__ import annotations
 
 import types
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -36,8 +35,6 @@ def _pad_same(x: torch.Tensor, ka: int, kr: int) -> torch.Tensor:
 
 def reference_trunk(trunk, lidar: torch.Tensor) -> torch.Tensor:
     x = lidar.view(-1, trunk.rows, trunk.cols).transpose(1, 2).unsqueeze(1)  # (N, 1, cols, rows)
-    if trunk.proximity:
-        x = 1.0 - x
     if isinstance(trunk, LidarTrunk):
         for conv in trunk.convs:
             x = F.relu(conv(_pad_same(x, *conv.kernel_size)))
@@ -199,33 +196,3 @@ def test_smoke_residual_trunk_trains_at_one_thread():
         "print('trained')\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0 and "trained" in done.stdout, done.stderr[-2000:]
-
-
-@pytest.mark.parametrize("algo", ALGOS)
-def test_proximity_lidar_equals_the_reference_and_empty_rays_are_zero(algo):
-    """net.lidar_proximity: the trunk reads 1 - range; the fast path still equals the plain
-    torch.nn reference in the update, and at the zero-bias start an empty scan (every ray at the
-    max range, 1.0) gives exact zero features while the range encoding does not."""
-    base = small_cfg(algo)
-    cfg = replace(base, net=replace(base.net, lidar_proximity=True))
-    fast, ref = _pair(cfg)
-    batch = fixed_batch(fast, size=64)
-    torch.manual_seed(0)
-    out_fast = fast.update(batch)
-    torch.manual_seed(0)
-    out_ref = ref.update(batch)
-    for k in out_ref:
-        assert out_fast[k] == pytest.approx(out_ref[k], rel=1e-4, abs=1e-6), k
-    g_fast, g_ref = _grads(fast), _grads(ref)
-    assert not [k for k in g_ref if not _close(g_fast[k], g_ref[k])]
-    n = cfg.env.lidar.rows * cfg.env.lidar.columns
-    empty = torch.ones(2, n)
-    torch.manual_seed(0)
-    prox = make_agent(cfg).encoder.trunk
-    torch.manual_seed(0)
-    rng = make_agent(base).encoder.trunk
-    with torch.no_grad():
-        assert torch.count_nonzero(prox(empty)) == 0
-        assert torch.count_nonzero(rng(empty)) > 0
-        scan = torch.rand(2, n)
-        assert torch.allclose(prox(scan), reference_trunk(prox, scan), atol=1e-6)

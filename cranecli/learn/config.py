@@ -37,15 +37,10 @@ class NetConfig:
     # speed that lands the last step) is an option: it cured the priority run's near-goal timeouts
     # but the near and none runs trained worse with it (README, departures).
     goal_scales: tuple[float, ...] = (25.0, 5.0)
-    # The trunk sees each ray as proximity, 1 - range / max_range, instead of range / max_range: the
-    # same function class (the first conv's bias absorbs the constant), but a ray with nothing in
-    # range is an exact zero, so empty space (most rays) feeds no weight and, at the zero-bias
-    # start, no feature. With range inputs near 1 on most rays, Adam moves their weights all alike,
-    # one bias repeated over the scan: what kept SB3's MLPs from seeing the goal (examples/README.md).
-    lidar_proximity: bool = False
-    # The nearest obstacle per azimuth sector as an extra input, and a LayerNorm in the critic and
-    # actor heads, trained worse and are gone (docs/experiments.md).
-    RETIRED: ClassVar[dict[str, Any]] = {"lidar_sectors": 0, "layer_norm": False}
+    # The nearest obstacle per azimuth sector as an extra input, a LayerNorm in the critic and actor
+    # heads, and the trunk reading each ray as proximity (1 - range) trained worse and are gone
+    # (docs/experiments.md).
+    RETIRED: ClassVar[dict[str, Any]] = {"lidar_sectors": 0, "layer_norm": False, "lidar_proximity": False}
 
 
 @dataclass(frozen=True)
@@ -260,7 +255,6 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
-    "net.lidar_proximity": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
     "her.strategy": HER_STRATEGIES, "her.ratio": UNIT, "her.near_window": Range(1, 100_000),
     "her.near_prob_early": UNIT, "her.near_prob_late": UNIT, "her.switch_epoch": NON_NEGATIVE,

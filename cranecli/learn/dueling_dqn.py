@@ -80,7 +80,7 @@ class ResidualTrunk(nn.Module):
 
     def __init__(self, cfg: NetConfig, rows: int, cols: int):
         super().__init__()
-        self.rows, self.cols, self.proximity = rows, cols, cfg.lidar_proximity
+        self.rows, self.cols = rows, cols
         self.stem = nn.Conv2d(1, cfg.channels[0], kernel_size=cfg.kernels[0], stride=cfg.strides[0])
         blocks, c_in = [], cfg.channels[0]
         for c_out, s in zip(cfg.channels[1:], cfg.strides[1:]):
@@ -91,7 +91,7 @@ class ResidualTrunk(nn.Module):
             self.out_dim = int(self(torch.zeros(1, rows * cols)).shape[1])
 
     def forward(self, lidar: torch.Tensor) -> torch.Tensor:
-        x = F.relu(conv_circular(self.stem, scans_nhwc(lidar, self.rows, self.cols, self.proximity)))
+        x = F.relu(conv_circular(self.stem, scans_nhwc(lidar, self.rows, self.cols)))
         return nhwc_features(self.blocks(x))
 
 

@@ -83,11 +83,9 @@ def conv_circular(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
     return y.permute(0, 2, 3, 1)
 
 
-def scans_nhwc(lidar: torch.Tensor, rows: int, cols: int, proximity: bool = False) -> torch.Tensor:
-    """(N, rows * cols) row-major scans -> (N, cols, rows, 1): azimuth first, one channel; with
-    `proximity` each range r in [0, 1] becomes 1 - r (NetConfig.lidar_proximity)."""
-    x = lidar.view(-1, rows, cols).transpose(1, 2).unsqueeze(-1)
-    return 1.0 - x if proximity else x
+def scans_nhwc(lidar: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+    """(N, rows * cols) row-major scans -> (N, cols, rows, 1): azimuth first, one channel."""
+    return lidar.view(-1, rows, cols).transpose(1, 2).unsqueeze(-1)
 
 
 def nhwc_features(x: torch.Tensor) -> torch.Tensor:
@@ -100,7 +98,7 @@ class LidarTrunk(nn.Module):
 
     def __init__(self, cfg: NetConfig, rows: int, cols: int):
         super().__init__()
-        self.rows, self.cols, self.proximity = rows, cols, cfg.lidar_proximity
+        self.rows, self.cols = rows, cols
         layers, c_in = [], 1
         for c_out, k, s in zip(cfg.channels, cfg.kernels, cfg.strides):
             layers.append(nn.Conv2d(c_in, c_out, kernel_size=k, stride=s))
@@ -111,7 +109,7 @@ class LidarTrunk(nn.Module):
 
     def forward(self, lidar: torch.Tensor) -> torch.Tensor:
         """(N, rows * cols) -> (N, out_dim)."""
-        x = scans_nhwc(lidar, self.rows, self.cols, self.proximity)
+        x = scans_nhwc(lidar, self.rows, self.cols)
         for conv in self.convs:
             x = F.relu(conv_circular(conv, x))
         return nhwc_features(x)
