@@ -136,6 +136,23 @@ def make_env(worlds: str) -> NormalisedGoals:
 ALGOS = ("td3", "sac")
 
 
+def recipe_settings(seed: int) -> dict:
+    """The keyword arguments TD3 and SAC share in this recipe."""
+    return dict(replay_buffer_class=goal_ending_her_buffer(),
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
+                                          copy_info_dict=True),
+                # crane train's schedule: 20 updates of 128 after each episode (SB3's default, one
+                # update of 256 per step, costs 5-8x the updates for the same episodes)
+                train_freq=(1, "episode"), gradient_steps=20,
+                learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
+                # SAC's default rate. At TD3's default 1e-3 the actor's tanh pre-activations passed
+                # 20 within 21 actor updates (its gradient then below Adam's epsilon), before the
+                # critic's dQ/da depended on the goal; at 3e-4 it came off the bounds (README)
+                learning_rate=3e-4,
+                policy_kwargs=dict(net_arch=[256, 256], features_extractor_class=crane_inputs()),
+                seed=seed, device="cpu", verbose=0)
+
+
 def train(seed: int, episodes: int, out: Path, worlds: str, algo: str = "td3") -> dict:
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.callbacks import BaseCallback
@@ -153,19 +170,7 @@ def train(seed: int, episodes: int, out: Path, worlds: str, algo: str = "td3") -
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     env = make_env(worlds)
-    shared = dict(replay_buffer_class=goal_ending_her_buffer(),
-                  replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
-                                            copy_info_dict=True),
-                  # crane train's schedule: 20 updates of 128 after each episode (SB3's default, one
-                  # update of 256 per step, costs 5-8x the updates for the same episodes)
-                  train_freq=(1, "episode"), gradient_steps=20,
-                  learning_starts=1_000, batch_size=128, buffer_size=200_000, gamma=0.98,
-                  # SAC's default rate. At TD3's default 1e-3 the actor's tanh pre-activations passed
-                  # 20 within 21 actor updates (its gradient then below Adam's epsilon), before the
-                  # critic's dQ/da depended on the goal; at 3e-4 it came off the bounds (README)
-                  learning_rate=3e-4,
-                  policy_kwargs=dict(net_arch=[256, 256], features_extractor_class=crane_inputs()),
-                  seed=seed, device="cpu", verbose=0)
+    shared = recipe_settings(seed)
     if algo == "td3":
         model = TD3("MultiInputPolicy", env, action_noise=NormalActionNoise(np.zeros(3), np.full(3, 0.1)), **shared)
     else:  # SAC's entropy term keeps its squashed Gaussian off the bounds (its default, auto-tuned)
@@ -180,8 +185,20 @@ def train(seed: int, episodes: int, out: Path, worlds: str, algo: str = "td3") -
     meta = {"algo": algo, "seed": seed, "episodes": stop.done, "timesteps": int(model.num_timesteps),
             "wall_s": round(wall, 1), "worlds": worlds}
     (out / "sb3.json").write_text(json.dumps(meta, indent=2) + "\n")
+    (out / "config.json").write_text(json.dumps(run_config(algo, seed, episodes, worlds, shared), indent=2) + "\n")
     env.close()
     return meta
+
+
+def run_config(algo: str, seed: int, episodes: int, worlds: str, settings: dict) -> dict:
+    """The run folder's config.json as crane writes one: `crane compare` pools runs whose `config`
+    differs only in the seed and whose training worlds are the same set (by digest) into one row."""
+    from cranecli.world.storage import load_set
+
+    recipe = {k: v if isinstance(v, (int, float, str, bool, type(None))) else repr(v)
+              for k, v in settings.items() if k != "seed"}
+    return {"config": {"algo": f"sb3-{algo}", "seed": seed, "episodes": episodes, "recipe": recipe},
+            "train_worlds": {"path": worlds, "digest": load_set(Path(worlds)).digest}}
 
 
 class SB3Planner:

@@ -53,6 +53,10 @@ def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tm
     meta = train(0, 3, out, str(tiny_set / "train"), algo)
     assert meta["episodes"] == 3 and meta["algo"] == algo and (out / "sb3_policy.zip").is_file()
     assert json.loads((out / "sb3.json").read_text())["timesteps"] == meta["timesteps"]
+    from cranecli.world.storage import load_set
+    conf = json.loads((out / "config.json").read_text())  # what crane compare pools seeds by
+    assert conf["config"]["algo"] == f"sb3-{algo}" and conf["config"]["seed"] == 0
+    assert conf["train_worlds"]["digest"] == load_set(tiny_set / "train").digest
     monkeypatch.setenv(MODEL_ENV, str(out))
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # examples/ imports from the project root
     res = CliRunner().invoke(app, ["eval", "--planner", "examples.sb3_td3:planner", "--run-name", str(out),
@@ -61,6 +65,16 @@ def test_the_sb3_recipe_trains_saves_and_is_evaluated_by_crane_eval(tiny_set, tm
     trials = pd.read_parquet(out / "eval" / "trials.parquet")
     assert len(trials) == 4 and set(trials["outcome"]) <= {"reached", "collision", "timeout"}
     assert json.loads((out / "eval" / "summary.json").read_text())["policy"]["name"] == f"sb3-{algo}"
+
+
+def test_the_recipe_config_of_two_seeds_differs_in_the_seed_alone():
+    """crane compare pools runs whose config.json `config` differs only in the seed."""
+    from examples.sb3_td3 import recipe_settings, run_config
+
+    a, b = (run_config("td3", s, 600, "data/worlds/train", recipe_settings(s)) for s in (0, 1))
+    assert a["config"].pop("seed") == 0 and b["config"].pop("seed") == 1
+    assert a == b
+    assert a["config"]["recipe"]["learning_rate"] == 3e-4 and "seed" not in a["config"]["recipe"]
 
 
 def test_crane_inputs_feed_proximity_lidar_and_the_relative_goal(tiny_set):
