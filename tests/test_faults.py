@@ -391,6 +391,7 @@ READ_CASES = [
     Case("set-env-max-steps", SET_ARGS + ["env.max_steps=50"], "set max_steps instead"),
     Case("set-retired-look-ahead", SET_ARGS + ["env.clearance_ahead=8"], "removed after it measured worse"),
     Case("set-retired-proximity-lidar", SET_ARGS + ["net.lidar_proximity=true"], "net.lidar_proximity"),
+    Case("set-retired-hold", SET_ARGS + ["hold_steps=3"], "hold_steps"),
     # policy.json, state.json, config.json
     Case("policy-unknown-algo", EV0 + ["{ws}/w/test"], "algo",
          setup=_policy_json(lambda d: d.__setitem__("algo", "ppo"))),
@@ -436,7 +437,8 @@ def test_every_read_verifies_what_it_reads(ws, case):
     check(ws, case)
 
 
-RETIRED_OFF = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0, "her": {"redraw_reached": False},
+RETIRED_OFF = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0, "hold_steps": 1,
+               "her": {"redraw_reached": False},
                "net": {"lidar_sectors": 0, "layer_norm": False, "lidar_proximity": False},
                "env": {"reward": {"proximity_penalty": 0.0, "proximity_distance": 2.0}, "lidar": {"frame": "world"}}}
 

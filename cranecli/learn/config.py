@@ -86,10 +86,6 @@ class TrainConfig:
     epsilon_end: float = 0.05
     epsilon_decay_episodes: int = 300
     grad_clip: float = 10.0
-    # Steps each decision holds its action (a commitment: an operation can change only at a
-    # decision). 1 decides every step, as the paper's planner. With k > 1 the replay, the scan
-    # history and the n-step returns count decisions, and gamma discounts per decision.
-    hold_steps: int = 1
     # Which weights the policy file (and the per-epoch held-out evaluation) holds: "online", the
     # networks the optimiser steps (what every run before commit f8cf6b2 saved, hence the default when an
     # old config is read), or "target", their Polyak averages. The profiles take "target": the same
@@ -100,10 +96,10 @@ class TrainConfig:
     # 95% margin of +-0.09 at 60 lifts against +-0.13 at 30; the 60 cost 8.8 s per epoch (README).
     eval_tasks: int = 60
     torch_threads: int = 2
-    # Uniform speeds on epsilon steps and a penalty on the actor's pre-tanh activation both trained
-    # worse and are gone (docs/experiments.md).
+    # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
+    # teacher and each decision held for several steps trained worse and are gone (docs/experiments.md).
     RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0,
-                                         "teacher": {"enabled": False, "margin": 0.5}}
+                                         "teacher": {"enabled": False, "margin": 0.5}, "hold_steps": 1}
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -246,7 +242,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "algo": ALGOS, "profile": PROFILES, "device": ("cpu", "cuda"), "policy_weights": POLICY_WEIGHTS,
     "seed": Range(0, 2**32 - 1), "epochs": Range(1, MAX_EPISODES),
     "episodes_per_epoch": Range(1, MAX_EPISODES), "max_steps": Range(1, 100_000),
-    "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000), "hold_steps": Range(1, 1_000),
+    "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
     "warmup_episodes": Range(0, MAX_EPISODES), "buffer_steps": Range(1, 10**9), "lr": Range(0, 10),
     "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),

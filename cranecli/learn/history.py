@@ -31,39 +31,9 @@ class History:
 
     def _split(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
         v = np.asarray(obs["observation"], dtype=np.float32)
-        return self.scan(obs), v[self.n_lidar:]
-
-    def scan(self, obs: dict) -> np.ndarray:
-        """The observation's lidar as the window holds it (normalised ranges)."""
-        v = np.asarray(obs["observation"][: self.n_lidar], dtype=np.float32)
         # The replay stores scans as uint8: act on the same quantised values.
-        return dequantise(quantise(v))
+        return dequantise(quantise(v[: self.n_lidar])), v[self.n_lidar:]
 
     def window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.lidar, self.state, self.achieved, self.goal
 
-
-class ActionHold:
-    """A decision repeated over `steps` env steps (TrainConfig.hold_steps), as the acting loop
-    and a saved policy both keep it: `due` says whether this step takes a new decision, `start`
-    records one, `repeat` gives the held one for one more step."""
-
-    def __init__(self, steps: int):
-        if steps < 1:
-            raise ValueError(f"hold steps must be >= 1, got {steps}")
-        self.steps = steps
-        self.reset()
-
-    def reset(self) -> None:
-        self.action, self.left = None, 0
-
-    def due(self) -> bool:
-        return self.left == 0
-
-    def start(self, action):
-        self.action, self.left = action, self.steps - 1
-        return action
-
-    def repeat(self):
-        self.left -= 1
-        return self.action

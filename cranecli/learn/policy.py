@@ -20,7 +20,7 @@ from ..world.config import RetiredSetting, without_retired
 from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import ALGOS, POLICY_WEIGHTS, TrainConfig, load_config
-from .history import ActionHold, History
+from .history import History
 
 FORMAT_VERSION = 1
 
@@ -124,9 +124,7 @@ class LearnedPlanner:
     With a `shield` (world/safety.py, beyond the paper) each decision is the best of the agent's
     candidate actions (`agent.candidates`: its greedy action and a few alternatives, each with a
     score) that the current scan predicts stays clear; `interventions` counts the decisions where
-    that differed from the greedy one. A policy trained with hold k (TrainConfig.hold_steps)
-    decides every k-th step; behind the shield a held action stands only while each step's scan
-    predicts it clear, and a step where it does not decides anew (an intervention too).
+    that differed from the greedy one.
     """
 
     def __init__(self, agent, meta: dict[str, Any], shield: LidarShield | None = None):
@@ -140,29 +138,16 @@ class LearnedPlanner:
         self.history = History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
         self._rng = np.random.default_rng(0)  # unused by a deterministic policy; the API wants one
         self.interventions = 0
-        self.hold = ActionHold(agent.cfg.hold_steps)
 
     def reset(self, env: Any, obs: dict) -> None:
         self.history.reset(obs)
         self._started = False
-        self.hold.reset()
 
     def act(self, obs: dict) -> Any:
-        if not self.hold.due() and self._held_stays_clear(obs):
-            return self.hold.repeat()
         if self._started:
             self.history.push(obs)
         self._started = True
-        return self.hold.start(self.decide(*self.history.window()))
-
-    def _held_stays_clear(self, obs: dict) -> bool:
-        if self.shield is None:
-            return True
-        scan = self.history.scan(obs).reshape(self._scan_shape) * self._max_range
-        clear = self.shield.clearances(scan, np.asarray(obs["achieved_goal"]), self.action_mode, [self.hold.action])
-        stays = bool(clear[0] >= self.shield.required)
-        self.interventions += int(not stays)
-        return stays
+        return self.decide(*self.history.window())
 
     def decide(self, lidar, state, achieved, goal) -> Any:
         """The action for this history window: the greedy one, or the shield's pick among the

@@ -39,7 +39,7 @@ from ..world.tasks import GeneratedTasks, StoredTasks
 from .agents import make_agent
 from .parts import linear_schedule
 from .config import TrainConfig
-from .history import ActionHold, History
+from .history import History
 from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
 
@@ -64,26 +64,19 @@ class EpisodeResult:
 
 class ActingAgent:
     """An agent as the episode loop's driver: acts on its scan history (exploring, or uniformly at
-    random in warm-up) and keeps each decision's stored action for the replay.
-
-    With `hold` k > 1 it decides at every k-th step and repeats that action in between: the history
-    window, the stored actions and (run_episode) the replay see decision points only."""
+    random in warm-up) and keeps each step's stored action for the replay."""
 
     def __init__(self, agent, history: History, rng: np.random.Generator, explore: bool,
-                 random_actions: bool = False, epsilon: float = 0.0, hold: int = 1):
+                 random_actions: bool = False, epsilon: float = 0.0):
         self.agent, self.history, self.rng = agent, history, rng
         self.explore, self.random_actions, self.epsilon = explore, random_actions, epsilon
-        self.hold = ActionHold(hold)
         self.stored: list[np.ndarray] = []
 
     def reset(self, env: TowerCraneEnv, obs: dict) -> None:
         self.history.reset(obs)
         self.stored = []
-        self.hold.reset()
 
     def act(self, obs: dict):
-        if not self.hold.due():
-            return self.hold.repeat()
         if self.stored:  # the reset's observation is in the history already
             self.history.push(obs)
         if self.random_actions:
@@ -92,33 +85,14 @@ class ActingAgent:
             action, stored = self.agent.act(*self.history.window(), explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
         self.stored.append(stored)
-        return self.hold.start(action)
-
-
-def held_episode(lidar: np.ndarray, state: np.ndarray, achieved: np.ndarray, goal: np.ndarray,
-                 actions: np.ndarray, collision: np.ndarray, cost: np.ndarray, hold: int) -> Episode:
-    """One episode of T env steps as the replay stores it: a transition per decision (every `hold`
-    steps, the last one possibly shorter), its frames at the decision points and the end.
-
-    A transition's collision flag is any of its steps', its cost their sum: the goal-dependent part
-    of the reward (progress, a difference of distances) then sums its steps' exactly, and the
-    replay's reward of a transition equals the sum of its steps' env rewards unless it ends the
-    episode (a collision or the goal then score as that one step does: -collision_penalty or
-    +goal_bonus)."""
-    T = len(collision)
-    starts = np.arange(0, T, hold)
-    frames = np.append(starts, T)
-    if len(actions) != len(starts):
-        raise ValueError(f"{len(actions)} decisions for {T} steps held {hold} each")
-    return Episode(lidar[frames], state[frames], achieved[frames], goal, actions,
-                   np.logical_or.reduceat(collision, starts), np.add.reduceat(cost, starts).astype(np.float32))
+        return action
 
 
 def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
                 seed: int, explore: bool, random_actions: bool = False, epsilon: float = 0.0,
-                options: dict | None = None, hold: int = 1) -> EpisodeResult:
+                options: dict | None = None) -> EpisodeResult:
     """Play one episode; return it in replay form with its statistics."""
-    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon, hold)
+    driver = ActingAgent(agent, history, rng, explore, random_actions, epsilon)
     n_lid = history.n_lidar
     lidar, state, ach, colls, costs, switched = [], [], [], [], [], []
 
@@ -132,9 +106,8 @@ def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Gene
             switched.append(int(info["switched"]))
 
     played = play(env, driver, seed, options, watch)
-    ep = held_episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
-                      np.asarray(driver.stored), np.asarray(colls, dtype=bool),
-                      np.asarray(costs, dtype=np.float32), hold)
+    ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
+                 np.asarray(driver.stored), np.asarray(colls, dtype=bool), np.asarray(costs, dtype=np.float32))
     return EpisodeResult(ep, played.ret, played.outcome == "reached", played.outcome, len(colls),
                          sum(switched), env.world.world_id, env.task.task_id)
 
@@ -233,7 +206,7 @@ class Trainer:
         seed = int(self.rng.integers(2**31 - 1))
         warm = self.state.episode < self.cfg.warmup_episodes
         return run_episode(self.env, self.agent, self.history, self.rng, seed=seed, explore=True,
-                           random_actions=warm, epsilon=self.epsilon(), hold=self.cfg.hold_steps)
+                           random_actions=warm, epsilon=self.epsilon())
 
     def _optimise(self) -> dict[str, float]:
         if self.replay.n_transitions < self.cfg.batch_size:
@@ -299,7 +272,7 @@ class Trainer:
         for p in self.eval_plan:
             lift = {"world_id": p["world_id"], "task_id": p["task_id"]}
             res = run_episode(self.eval_env, agent, self.history, rng, seed=p["seed"], explore=False,
-                              options=lift, hold=self.cfg.hold_steps)
+                              options=lift)
             outcomes.append(res.outcome)
             rets.append(res.ret)
             steps.append(res.steps)
