@@ -195,8 +195,8 @@ def run_config(algo: str, seed: int, episodes: int, worlds: str, settings: dict)
     differs only in the seed and whose training worlds are the same set (by digest) into one row."""
     from cranecli.world.storage import load_set
 
-    recipe = {k: v if isinstance(v, (int, float, str, bool, type(None))) else repr(v)
-              for k, v in settings.items() if k != "seed"}
+    # JSON as it is; what JSON cannot hold (classes) by repr, which names them
+    recipe = json.loads(json.dumps({k: v for k, v in settings.items() if k != "seed"}, default=repr))
     return {"config": {"algo": f"sb3-{algo}", "seed": seed, "episodes": episodes, "recipe": recipe},
             "train_worlds": {"path": worlds, "digest": load_set(Path(worlds)).digest}}
 

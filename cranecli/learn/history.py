@@ -36,4 +36,3 @@ class History:
 
     def window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.lidar, self.state, self.achieved, self.goal
-
