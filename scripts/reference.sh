@@ -3,7 +3,8 @@
 # `default` profile, trained from a fresh `crane gen-worlds` (byte-identical to data/worlds), each
 # evaluated on the paper's 600 trials and on the generalisation suite, plain and behind the lidar
 # shield; then the small artifacts (no checkpoints, no replay) go to runs/reference/NAME-sS and the
-# reports to reports/reference*/.
+# reports to reports/reference*/, and the README's results section is rendered from them
+# (scripts/readme_results.py).
 #
 # Resumable: every `crane train` resumes from its last checkpoint, and an evaluation whose summary
 # exists is not run again; kill it and start it again at will. Two runs at a time (`--threads 1`),
@@ -97,3 +98,5 @@ crane compare $(FOLDER=eval-shield ref $learned) runs/reference/grid --out repor
 crane compare $(FOLDER=suite-shield ref $learned) runs/reference/grid/suite --out reports/reference-suite-shield
 # shellcheck disable=SC2046
 crane compare $(ref hybrid-td3-priority hybrid-td3 hybrid-td3-her-none) --out reports/reference-her-ablation
+# The README's results section, from these reports.
+python scripts/readme_results.py
