@@ -40,6 +40,6 @@ if [ -d runs/reference ]; then
   fi
 else
   crane train
-  results="runs/hybrid-td3-near-s0 (policy.safetensors, metrics.parquet, evals.parquet)"
+  results="runs/hybrid-td3-priority-s0 (policy.safetensors, metrics.parquet, evals.parquet)"
 fi
 echo "main.sh done in $((SECONDS / 60)) min $((SECONDS % 60)) s: results in $results"

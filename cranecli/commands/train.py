@@ -108,8 +108,9 @@ def train(
         "(default: the val/ beside --worlds, e.g. data/worlds/val; 'none' to skip). Test sets are "
         "refused: they are read only by `crane eval`."),
     algo: str = typer.Option("hybrid-td3", help="hybrid-td3 (the paper), td3 (continuous) or dueling-dqn (Guo et al.)."),
-    her: str = typer.Option("near", help="Hindsight relabelling: near (goals within 15 steps; trained the best "
-                            "policy here), priority (the paper's schedule), future or none."),
+    her: str = typer.Option("priority", help="Hindsight relabelling: priority (the paper's schedule: near goals "
+                            "first, farther after 10 epochs; trained the best policy here), near (goals within 15 "
+                            "steps), future or none."),
     profile: str = typer.Option("default", help="smoke (seconds, CI), default (this CPU, < 1 h) or paper (GPU)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),

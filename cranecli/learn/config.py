@@ -45,8 +45,9 @@ class NetConfig:
 
 @dataclass(frozen=True)
 class HERConfig:
-    # `near` trained the best policy here; `priority` is the paper's (README, HER ablation).
-    strategy: str = "near"
+    # `priority` (the paper's) trained better than `near` over three seeds each with the current trainer:
+    # suite 75.8% against 70.2%, worst seed 69.5% against 54.8% (docs/experiments.md, 2026-12-18).
+    strategy: str = "priority"
     ratio: float = 0.8
     near_window: int = 15  # steps after the sampled one that count as "near"
     near_prob_early: float = 0.7
