@@ -8,9 +8,10 @@ says what the committed artifacts hold and nothing else. `scripts/reference.sh` 
     python scripts/readme_results.py --check   # exit 1 if README.md differs from the reports
     python scripts/readme_results.py --print   # the section on stdout
 
-Rows are found by run name (`hybrid-td3`, `hybrid-td3-priority`, `td3`, `dueling-dqn`, `grid`,
-`hybrid-td3-her-none`; a pooled row carries its seeds' common name), so a report with other rows
-besides them renders the same.
+Rows are found by run name (`hybrid-td3`, `td3`, `dueling-dqn`, `grid`; the HER ablation's
+`hybrid-td3-her-near`, `hybrid-td3-her-none`; `hybrid-td3-priority` where the default hybrid uses
+another HER strategy; a pooled row carries its seeds' common name) and labelled with the method its
+report names (the HER strategy from the runs' configs), so a report with other rows renders the same.
 """
 
 from __future__ import annotations
@@ -28,9 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- results:begin (scripts/readme_results.py) -->", "<!-- results:end -->"
 LEARNED = ("hybrid-td3", "hybrid-td3-priority", "td3", "dueling-dqn")
 HYBRIDS = ("hybrid-td3", "hybrid-td3-priority")
-LABEL = {"hybrid-td3": "hybrid-td3 (HER near)", "hybrid-td3-priority": "hybrid-td3 (HER priority)",
-         "td3": "td3 (continuous)", "dueling-dqn": "dueling-dqn (Guo et al.)", "grid": "grid (full knowledge)",
-         "hybrid-td3-her-none": "hybrid-td3 (no HER)"}
+SUFFIX = {"td3": " (continuous)", "dueling-dqn": " (Guo et al.)", "grid": " (full knowledge)"}
 REPORTS = {"test": "reference", "suite": "reference-suite", "shield": "reference-shield",
            "suite_shield": "reference-suite-shield", "her": "reference-her-ablation"}
 REQUIRED = ("test", "suite", "her")
@@ -59,7 +58,7 @@ def read_table(reports: Path, name: str) -> pd.DataFrame:
         raise ReportError(f"{path} is missing: run scripts/reference.sh (or its crane compare lines)") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
         raise ReportError(f"{path} is not a crane compare table ({e})") from None
-    needed = {"run", "seeds", "seed_rates", "success_rate", "ci95_low", "ci95_high", "diff", "diff_ci95_low",
+    needed = {"run", "method", "seeds", "seed_rates", "success_rate", "ci95_low", "ci95_high", "diff", "diff_ci95_low",
               "diff_ci95_high", "signed_rank_p", "path_length", "switches", "drive_events", "steps",
               "decision_ms_mean", "planning_ms", "common_solved_trials", "lifts", "world_sets"}
     missing = needed - set(table.columns)
@@ -130,8 +129,15 @@ def per_seed(row: pd.Series) -> str:
     return " / ".join(pct(float(v)) for v in str(row.seed_rates).split())
 
 
-def label(name: str) -> str:
-    return LABEL.get(name, name)
+def label(t: pd.DataFrame, name: str) -> str:
+    """The method the report names for the row (e.g. "hybrid-td3 (HER priority)"), with what a reader
+    of the paper knows the baselines as."""
+    return str(t.loc[name, "method"]) + SUFFIX.get(name, "")
+
+
+def her_of(t: pd.DataFrame, name: str) -> str | None:
+    m = re.search(r"\(HER (\w+)\)", str(t.loc[name, "method"]))
+    return m.group(1) if m else None
 
 
 def seeds_note(table: pd.DataFrame) -> str:
@@ -152,7 +158,7 @@ def table1(t: pd.DataFrame) -> list[str]:
         success = pct(r.success_rate) + " " + interval(r)
         success = f"**{success}**" if name == "hybrid-td3" else success
         ms = f"{r.decision_ms_mean:.2f}" if r.decision_ms_mean >= 0.01 else f"{r.decision_ms_mean:.2g}"
-        out.append(f"| {label(name)} | {int(r.seeds)} | {success} | {per_seed(r)} | {vs_first(r)} | "
+        out.append(f"| {label(t, name)} | {int(r.seeds)} | {success} | {per_seed(r)} | {vs_first(r)} | "
                    f"{r.path_length:.2f} | {r.switches:.2f} | {r.drive_events:.2f} | {r.steps:.2f} | {ms} |")
     n = int(t["common_solved_trials"].iloc[0])
     out += ["", f"Means over the {n} trials every row solved (the paper's fairness rule)."]
@@ -165,7 +171,7 @@ def success_table(t: pd.DataFrame, names: tuple[str, ...]) -> list[str]:
     for name in names:
         if name in t.index:
             r = t.loc[name]
-            out.append(f"| {label(name)} | {pct(r.success_rate)} {interval(r)} | {per_seed(r)} | {vs_first(r)} |")
+            out.append(f"| {label(t, name)} | {pct(r.success_rate)} {interval(r)} | {per_seed(r)} | {vs_first(r)} |")
     return out
 
 
@@ -210,7 +216,7 @@ def claims(tabs: dict[str, pd.DataFrame], runs: Path) -> list[str]:
     hs = suite.loc["hybrid-td3"]
     out.append(f"- **Above 80%:** {above(h)} on the test set ({pct(h.success_rate)} {interval(h)}), "
                f"{above(hs)} on the suite ({pct(hs.success_rate)} {interval(hs)}).")
-    if "hybrid-td3-priority" in test.index:
+    if "hybrid-td3-priority" in test.index:  # when the default hybrid is not the paper's HER
         p = test.loc["hybrid-td3-priority"]
         out[-1] = out[-1][:-1] + (f"; the paper's priority HER: {above(p)} ({pct(p.success_rate)} "
                                   f"{interval(p)}).")
@@ -234,20 +240,23 @@ def claims(tabs: dict[str, pd.DataFrame], runs: Path) -> list[str]:
             verdict = "yes" if ts < hs_ < gs else "no"
             out.append(f"- **Fewer steps than Guo et al.'s, more than TD3:** {verdict} ({hs_:.1f} against {gs:.1f} "
                        f"and {ts:.1f}).")
-    if "hybrid-td3-her-none" in her.index:
-        n = her.loc["hybrid-td3-her-none"]
+    strategies = {name: her_of(her, name) for name in her.index}
+    by_strategy = {v: k for k, v in strategies.items() if v}
+    if "none" in by_strategy:
+        n = her.loc[by_strategy["none"]]
         verdict = "it fails" if n.success_rate < 0.1 else "it learns, to a lower level"
         out.append(f"- **Without HER training fails:** {verdict} ({pct(n.success_rate)} {interval(n)}, "
-                   f"{vs_first(n)} against {her.index[0]}).")
-    curves = {name: seed_mean_curve(run_folders(runs, name)) for name in her.index if name in LABEL}
+                   f"{vs_first(n)} against {label(her, her.index[0])}).")
+    curves = {name: seed_mean_curve(run_folders(runs, name)) for name in her.index if strategies[name]}
     curves = {k: v for k, v in curves.items() if v is not None and len(v)}
-    if "hybrid-td3-priority" in curves and len(curves) > 1:
+    prio = by_strategy.get("priority")
+    if prio in curves and len(curves) > 1:
         level = 0.9 * max(float(c.iloc[-5:].mean()) for c in curves.values())
         firsts = {k: first_epoch(c, level) for k, c in curves.items()}
-        when = ", ".join(f"{k} {'never' if e is None else f'epoch {e}'}" for k, e in firsts.items())
+        when = ", ".join(f"{strategies[k]} {'never' if e is None else f'epoch {e}'}" for k, e in firsts.items())
         reached = {k: e for k, e in firsts.items() if e is not None}
         earliest = min(reached.values()) if reached else None
-        verdict = ("yes" if firsts["hybrid-td3-priority"] is not None and firsts["hybrid-td3-priority"] == earliest
+        verdict = ("yes" if firsts[prio] is not None and firsts[prio] == earliest
                    and sum(e == earliest for e in reached.values()) == 1 else "no")
         out.append(f"- **Priority HER converges earliest:** {verdict}: first epoch at which the seeds' mean "
                    f"held-out success reaches {level:.2f} (0.9 of the best final level, the mean of the last 5 "

@@ -17,18 +17,18 @@ cd "$(dirname "$0")/.."
 WORK=${WORK:-runs/work/ref}
 WORLDS=${WORLDS:-$WORK/worlds}
 SEEDS=${SEEDS:-0,1,2}
-METHODS=${METHODS:-hybrid-td3 hybrid-td3-priority td3 dueling-dqn hybrid-td3-her-none}
+METHODS=${METHODS:-hybrid-td3 td3 dueling-dqn hybrid-td3-her-near hybrid-td3-her-none}
 [ -f "$WORLDS/train/manifest.json" ] || crane gen-worlds --out "$WORLDS"
 for f in {train,test,val}/{worlds,tasks}.parquet; do
   cmp -s "$WORLDS/$f" "data/worlds/$f" || { echo "fresh $f differs from data/worlds/$f" >&2; exit 1; }
 done
 
-args_of() {  # the training options of each method
+args_of() {  # the training options of each method: the default HER (the paper's priority) unless named
   case $1 in
-    hybrid-td3) echo "--algo hybrid-td3 --her near" ;;
-    hybrid-td3-priority) echo "--algo hybrid-td3 --her priority" ;;
-    td3) echo "--algo td3 --her near" ;;
-    dueling-dqn) echo "--algo dueling-dqn --her near" ;;
+    hybrid-td3) echo "--algo hybrid-td3" ;;
+    td3) echo "--algo td3" ;;
+    dueling-dqn) echo "--algo dueling-dqn" ;;
+    hybrid-td3-her-near) echo "--algo hybrid-td3 --her near" ;;
     hybrid-td3-her-none) echo "--algo hybrid-td3 --her none" ;;
     *) echo "unknown method $1" >&2; exit 1 ;;
   esac
@@ -52,14 +52,14 @@ for name in $METHODS; do
     run="$WORK/$name-s$s"
     evaluate "$run" eval --trials 600
     evaluate "$run" suite --suite data/suite
-    if [ "$name" != hybrid-td3-her-none ]; then  # beyond the paper: the lidar shield
+    if [ "${name#hybrid-td3-her-}" = "$name" ]; then  # beyond the paper: the lidar shield, compared methods only
       evaluate "$run" eval-shield --trials 600 --shield 0.5
       evaluate "$run" suite-shield --suite data/suite --shield 0.5
     fi
   done
 done
 
-# The small artifacts; the no-HER ablation keeps no policy (only its evaluations): a lean repository.
+# The small artifacts; the HER ablations keep no policy (only their evaluations): a lean repository.
 copy_run() {  # source run folder, destination
   local src=$1 dst=$2
   rm -rf "$dst"; mkdir -p "$dst"
@@ -78,16 +78,18 @@ copy_run() {  # source run folder, destination
   done
 }
 mkdir -p runs/reference
+# The single-seed references of the trainer before 2026-12-18 (git history keeps them).
+for old in hybrid-td3 hybrid-td3-priority td3 dueling-dqn hybrid-td3-her-none; do rm -rf "runs/reference/$old"; done
 for name in $METHODS; do
   for s in $seeds; do copy_run "$WORK/$name-s$s" "runs/reference/$name-s$s"; done
 done
 copy_run "$WORK/grid" runs/reference/grid
-for s in $seeds; do rm -f runs/reference/hybrid-td3-her-none-s"$s"/policy.{safetensors,json}; done
+for s in $seeds; do rm -f runs/reference/hybrid-td3-her-{near,none}-s"$s"/policy.{safetensors,json}; done
 
 ref() {  # the run folders (or, with FOLDER set, their FOLDER evaluations) of each method given
   for name in "$@"; do for s in $seeds; do echo "runs/reference/$name-s$s${FOLDER:+/$FOLDER}"; done; done
 }
-learned="hybrid-td3 hybrid-td3-priority td3 dueling-dqn"
+learned="hybrid-td3 td3 dueling-dqn"
 # shellcheck disable=SC2046,SC2086
 crane compare $(ref $learned) runs/reference/grid --out reports/reference
 # shellcheck disable=SC2046,SC2086
@@ -97,6 +99,6 @@ crane compare $(FOLDER=eval-shield ref $learned) runs/reference/grid --out repor
 # shellcheck disable=SC2046,SC2086
 crane compare $(FOLDER=suite-shield ref $learned) runs/reference/grid/suite --out reports/reference-suite-shield
 # shellcheck disable=SC2046
-crane compare $(ref hybrid-td3-priority hybrid-td3 hybrid-td3-her-none) --out reports/reference-her-ablation
+crane compare $(ref hybrid-td3 hybrid-td3-her-near hybrid-td3-her-none) --out reports/reference-her-ablation
 # The README's results section, from these reports.
 python scripts/readme_results.py
