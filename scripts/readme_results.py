@@ -17,12 +17,10 @@ report names (the HER strategy from the runs' configs), so a report with other r
 from __future__ import annotations
 
 import argparse
-import math
 import re
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,7 +142,8 @@ def seeds_note(table: pd.DataFrame) -> str:
     counts = sorted({int(s) for name, s in table["seeds"].items() if name in LEARNED})
     if counts == [1]:
         return "one seed per learned method"
-    return f"{' to '.join(map(str, (counts[0], counts[-1]))) if len(counts) > 1 else counts[0]} seeds per learned method, pooled"
+    span = f"{counts[0]} to {counts[-1]}" if len(counts) > 1 else f"{counts[0]}"
+    return f"{span} seeds per learned method, pooled"
 
 
 # ---------------------------------------------------------------------------------------- tables
