@@ -14,21 +14,21 @@ bash scripts/setup.sh
 TRIALS=${TRIALS:-60}
 if [ -d runs/reference ]; then
   runs=() shielded=()
-  for name in hybrid-td3 hybrid-td3-priority td3 dueling-dqn grid; do
-    ref="runs/reference/$name"
-    [ -d "$ref" ] || continue
+  # every committed reference policy (three seeds per method: crane compare pools them per method), then the grid planner
+  for ref in runs/reference/*/policy.safetensors runs/reference/grid/eval; do
+    [ -e "$ref" ] || continue
+    name=$(basename "$(dirname "$ref")")
     dst="runs/quick/$name"
     mkdir -p "$dst"
-    if [ -f "$ref/policy.safetensors" ]; then
-      cp "$ref"/config.json "$ref"/policy.* "$dst"/ 2>/dev/null || true
-      cp "$ref"/metrics.parquet "$ref"/evals.parquet "$dst"/ 2>/dev/null || true
+    if [ "$name" = grid ]; then
+      crane eval --planner grid --run-name "$dst" --trials "$TRIALS" --force
+    else
+      src="runs/reference/$name"
+      cp "$src"/config.json "$src"/policy.* "$dst"/
+      cp "$src"/metrics.parquet "$src"/evals.parquet "$dst"/ 2>/dev/null || true
       crane eval --policy "$dst" --trials "$TRIALS" --force
       crane eval --policy "$dst" --trials "$TRIALS" --shield 0.5 --force
       shielded+=("$dst/eval-shield")
-    elif [ "$name" = grid ]; then
-      crane eval --planner grid --run-name "$dst" --trials "$TRIALS" --force
-    else
-      continue
     fi
     runs+=("$dst")
   done
