@@ -90,7 +90,7 @@ def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_larg
     from cranecli.world.env import TowerCraneEnv
     from examples.hold_planner import HoldPlanner
 
-    run = "runs/reference/hybrid-td3"
+    run = "runs/reference/hybrid-td3-s0"
     env = TowerCraneEnv("data/worlds/test", action_mode="hybrid")  # the set's stored lifts
     try:
         ops = {}
@@ -109,3 +109,81 @@ def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_larg
         assert len({k for k, _ in ops["large"]}) == 1
     finally:
         env.close()
+
+
+def _lift_decisions(planner, env, steps=12):
+    obs, _ = env.reset(seed=3, options={"world_id": 20, "task_id": 0})
+    planner.reset(env, obs)
+    out = []
+    for _ in range(steps):
+        k, x = planner.act(obs)
+        out.append((int(k), np.asarray(x).round(6).tolist()))
+        obs, _, term, trunc, _ = env.step((k, x))
+        if term or trunc:
+            break
+    return out
+
+
+def test_the_ensemble_example_of_one_policy_twice_is_that_policy():
+    """examples/ensemble_planner.py: a policy with itself scores every proposal as the policy does."""
+    from cranecli.learn.policy import load_policy
+    from cranecli.world.env import TowerCraneEnv
+    from examples.ensemble_planner import EnsemblePlanner
+
+    run = "runs/reference/hybrid-td3-s0"
+    env = TowerCraneEnv("data/worlds/test", action_mode="hybrid")
+    try:
+        plain = _lift_decisions(load_policy(run), env)
+        for rule in ("mean", "min"):
+            assert _lift_decisions(EnsemblePlanner([run, run], rule), env) == plain
+    finally:
+        env.close()
+
+
+def test_the_ensemble_picks_the_best_worst_score_over_members_and_proposals():
+    """Against a direct computation: every member's Q1 on every member's speeds, min over members."""
+    import torch
+
+    from cranecli.world.env import TowerCraneEnv
+    from examples.ensemble_planner import EnsemblePlanner
+
+    runs = [f"runs/reference/hybrid-td3-s{s}" for s in (0, 1, 2)]
+    planner = EnsemblePlanner(runs, "min")
+    env = TowerCraneEnv("data/worlds/test", action_mode="hybrid")
+    try:
+        obs, _ = env.reset(seed=5, options={"world_id": 21, "task_id": 1})
+        planner.reset(env, obs)
+        for _ in range(6):
+            k, x = planner.act(obs)
+            window = planner.history.window()
+            with torch.inference_mode():
+                hs, props = [], []
+                for a in planner.members:
+                    h = a.encoder(*a.inputs.tensors(*(w[None] for w in window)))
+                    hs.append(h)
+                    props.append(a.speed_map(a.actor(h))[0])
+                best = None
+                for p, xp in enumerate(props):
+                    for op in range(3):
+                        worst = min(float(a.q1(h, xp[None])[0, op]) for a, h in zip(planner.members, hs))
+                        if best is None or worst > best[0]:
+                            best = (worst, op, p)
+            assert k == best[1]
+            np.testing.assert_allclose(x, props[best[2]].numpy(), atol=1e-6)
+            obs, _, term, trunc, _ = env.step((k, x))
+            if term or trunc:
+                break
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("runs, rule, words", [
+    (["runs/reference/hybrid-td3-s0"], "min", "at least two"),
+    (["runs/reference/hybrid-td3-s0", "runs/reference/td3-s0"], "min", "for hybrid ones"),
+    (["runs/reference/hybrid-td3-s0", "runs/reference/hybrid-td3-s1"], "max", "not one of"),
+])
+def test_the_ensemble_refuses_what_it_cannot_combine(runs, rule, words):
+    from examples.ensemble_planner import EnsemblePlanner
+
+    with pytest.raises(ValueError, match=words):
+        EnsemblePlanner(runs, rule)

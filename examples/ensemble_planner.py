@@ -1,0 +1,73 @@
+"""A planner built on several trained hybrid policies (e.g. the seeds of one configuration): every
+member proposes each operation at its actor's speeds, and every member's critic scores every
+proposal; the decision is the proposal with the best mean score (or the best worst score).
+
+It measures whether the seeds' failures are their own (variance: an ensemble fixes them) or shared
+(bias: it does not). A user planner for `crane eval --planner module:factory` (examples/README.md);
+the members and the rule come from the environment, as the factory takes no arguments:
+
+    CRANE_ENSEMBLE_POLICIES=runs/reference/hybrid-td3-s0,runs/reference/hybrid-td3-s1,runs/reference/hybrid-td3-s2 \\
+    CRANE_ENSEMBLE_RULE=mean PYTHONPATH=. \\
+        crane eval --planner examples.ensemble_planner:planner --worlds data/worlds/val --trials 60 \\
+        --run-name runs/ensemble-mean
+
+It is crane's LearnedPlanner (scan history, Planner protocol) on the first member, with its decision
+replaced; every member must read the same observation (lidar, history, goal features).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+
+from cranecli.learn.policy import LearnedPlanner, load_agent
+
+RULES = ("mean", "min")
+
+
+class EnsemblePlanner(LearnedPlanner):
+    def __init__(self, runs: list[str], rule: str):
+        if rule not in RULES:
+            raise ValueError(f"rule {rule!r} is not one of {', '.join(RULES)}")
+        if len(runs) < 2:
+            raise ValueError("an ensemble needs at least two policy folders")
+        loaded = [load_agent(r) for r in runs]
+        agents = [a for a, _ in loaded]
+        for run, a in zip(runs, agents):
+            if a.action_mode != "hybrid":
+                raise ValueError(f"{run} holds a {a.action_mode} policy; the ensemble is for hybrid ones")
+            if (a.cfg.env, a.cfg.net) != (agents[0].cfg.env, agents[0].cfg.net):
+                raise ValueError(f"{run} reads another observation or has other networks than {runs[0]}")
+        self.members, self.rule = agents, rule
+        meta = loaded[0][1]
+        super().__init__(agents[0], {**meta, "config": {**meta["config"], "ensemble": runs, "ensemble_rule": rule}})
+        self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}"
+
+    @torch.inference_mode()
+    def decide(self, lidar, state, achieved, goal):
+        feats, speeds = [], []
+        for a in self.members:
+            lid, vec = a.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
+            h = a.encoder(lid, vec)
+            feats.append(h)
+            speeds.append(a.speed_map(a.actor(h)))
+        x = torch.cat(speeds)  # (M proposals, 3 speeds)
+        m = len(self.members)
+        # scores[j, p, k]: member j's Q1_k of proposal p (operation k at proposal p's speed x_pk)
+        scores = torch.stack([a.q1(h.expand(m, -1), x) for a, h in zip(self.members, feats)])
+        agg = scores.mean(0) if self.rule == "mean" else scores.min(0).values  # (M, 3)
+        p, k = divmod(int(agg.argmax()), 3)
+        return k, x[p].cpu().numpy().astype(np.float32)
+
+
+def planner() -> EnsemblePlanner:
+    runs = [r for r in os.environ.get("CRANE_ENSEMBLE_POLICIES", "").split(",") if r]
+    if not runs:
+        raise RuntimeError("set CRANE_ENSEMBLE_POLICIES to comma-separated hybrid run folders (and CRANE_ENSEMBLE_RULE)")
+    return EnsemblePlanner(runs, os.environ.get("CRANE_ENSEMBLE_RULE", "mean"))
+
+
+__all__: list[Any] = ["EnsemblePlanner", "planner"]
