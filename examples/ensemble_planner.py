@@ -13,23 +13,24 @@ the members and the rule come from the environment, as the factory takes no argu
 
 It is crane's LearnedPlanner (scan history, Planner protocol) on the first member, with its decision
 replaced; every member must read the same observation (lidar, history, goal features).
+`CRANE_ENSEMBLE_SHIELD=0.5` puts crane's lidar shield (`crane eval --shield`) in front of it.
 """
 
 from __future__ import annotations
 
 import os
-from typing import Any
 
 import numpy as np
 import torch
 
 from cranecli.learn.policy import LearnedPlanner, load_agent
+from cranecli.world.safety import LidarShield
 
 RULES = ("mean", "min")
 
 
 class EnsemblePlanner(LearnedPlanner):
-    def __init__(self, runs: list[str], rule: str):
+    def __init__(self, runs: list[str], rule: str, shield_margin: float | None = None):
         if rule not in RULES:
             raise ValueError(f"rule {rule!r} is not one of {', '.join(RULES)}")
         if len(runs) < 2:
@@ -43,11 +44,19 @@ class EnsemblePlanner(LearnedPlanner):
                 raise ValueError(f"{run} reads another observation or has other networks than {runs[0]}")
         self.members, self.rule = agents, rule
         meta = loaded[0][1]
-        super().__init__(agents[0], {**meta, "config": {**meta["config"], "ensemble": runs, "ensemble_rule": rule}})
-        self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}"
+        shield = None if shield_margin is None else LidarShield(agents[0].cfg.env, shield_margin)
+        config = {**meta["config"], "ensemble": runs, "ensemble_rule": rule, "shield_margin": shield_margin}
+        super().__init__(agents[0], {**meta, "config": config}, shield)
+        self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
 
     @torch.inference_mode()
-    def decide(self, lidar, state, achieved, goal):
+    def candidates(self, lidar, state, achieved, goal):
+        """(actions, scores, tiers) as an agent's `candidates` (what the lidar shield chooses among).
+
+        Tier 0: operation k at proposal p's speeds (each member's actor proposes one speed vector),
+        scored by the rule over the members' Q1_k; tier 1: the same reversed. The greedy decision is
+        the best of tier 0.
+        """
         feats, speeds = [], []
         for a in self.members:
             lid, vec = a.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
@@ -55,19 +64,31 @@ class EnsemblePlanner(LearnedPlanner):
             feats.append(h)
             speeds.append(a.speed_map(a.actor(h)))
         x = torch.cat(speeds)  # (M proposals, 3 speeds)
-        m = len(self.members)
+        both = torch.cat([x, -x])  # tier 0, then tier 1
+        n = both.shape[0]
         # scores[j, p, k]: member j's Q1_k of proposal p (operation k at proposal p's speed x_pk)
-        scores = torch.stack([a.q1(h.expand(m, -1), x) for a, h in zip(self.members, feats)])
-        agg = scores.mean(0) if self.rule == "mean" else scores.min(0).values  # (M, 3)
-        p, k = divmod(int(agg.argmax()), 3)
-        return k, x[p].cpu().numpy().astype(np.float32)
+        scores = torch.stack([a.q1(h.expand(n, -1), both) for a, h in zip(self.members, feats)])
+        agg = scores.mean(0) if self.rule == "mean" else scores.min(0).values  # (2M, 3)
+        xs = both.cpu().numpy().astype(np.float32)
+        actions = [(k, xs[p]) for p in range(n) for k in range(3)]
+        tiers = np.repeat([0, 1], 3 * len(self.members))
+        return actions, agg.cpu().numpy().reshape(-1), tiers
+
+    def decide(self, lidar, state, achieved, goal):
+        actions, scores, tiers = self.candidates(lidar, state, achieved, goal)
+        greedy = int(np.argmax(np.where(tiers == 0, scores, -np.inf)))
+        if self.shield is None:
+            return actions[greedy]
+        scan = lidar[-1].reshape(self._scan_shape) * self._max_range
+        pick, _ = self.shield.choose(scan, achieved[-1], self.action_mode, actions, scores, tiers)
+        self.interventions += int(pick != greedy)
+        return actions[pick]
 
 
 def planner() -> EnsemblePlanner:
     runs = [r for r in os.environ.get("CRANE_ENSEMBLE_POLICIES", "").split(",") if r]
     if not runs:
         raise RuntimeError("set CRANE_ENSEMBLE_POLICIES to comma-separated hybrid run folders (and CRANE_ENSEMBLE_RULE)")
-    return EnsemblePlanner(runs, os.environ.get("CRANE_ENSEMBLE_RULE", "mean"))
+    margin = os.environ.get("CRANE_ENSEMBLE_SHIELD")
+    return EnsemblePlanner(runs, os.environ.get("CRANE_ENSEMBLE_RULE", "mean"), None if margin is None else float(margin))
 
-
-__all__: list[Any] = ["EnsemblePlanner", "planner"]

@@ -111,8 +111,8 @@ def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_larg
         env.close()
 
 
-def _lift_decisions(planner, env, steps=12):
-    obs, _ = env.reset(seed=3, options={"world_id": 20, "task_id": 0})
+def _lift_decisions(planner, env, lift=(20, 0), steps=12):
+    obs, _ = env.reset(seed=3, options={"world_id": lift[0], "task_id": lift[1]})
     planner.reset(env, obs)
     out = []
     for _ in range(steps):
@@ -125,7 +125,8 @@ def _lift_decisions(planner, env, steps=12):
 
 
 def test_the_ensemble_example_of_one_policy_twice_is_that_policy():
-    """examples/ensemble_planner.py: a policy with itself scores every proposal as the policy does."""
+    """examples/ensemble_planner.py: a policy with itself scores every proposal as the policy does,
+    plain and behind the shield."""
     from cranecli.learn.policy import load_policy
     from cranecli.world.env import TowerCraneEnv
     from examples.ensemble_planner import EnsemblePlanner
@@ -134,8 +135,14 @@ def test_the_ensemble_example_of_one_policy_twice_is_that_policy():
     env = TowerCraneEnv("data/worlds/test", action_mode="hybrid")
     try:
         plain = _lift_decisions(load_policy(run), env)
+        # a lift on which the shield overrules the policy twice within its first 20 steps
+        shield = load_policy(run, shield_margin=0.5)
+        shielded = _lift_decisions(shield, env, lift=(20, 2), steps=20)
+        assert shield.interventions == 2
         for rule in ("mean", "min"):
             assert _lift_decisions(EnsemblePlanner([run, run], rule), env) == plain
+            ens = EnsemblePlanner([run, run], rule, shield_margin=0.5)
+            assert _lift_decisions(ens, env, lift=(20, 2), steps=20) == shielded and ens.interventions == 2
     finally:
         env.close()
 
