@@ -1,6 +1,7 @@
 """A planner built on several trained hybrid policies (e.g. the seeds of one configuration): every
 member proposes each operation at its actor's speeds, and every member's critic scores every
-proposal; the decision is the proposal with the best mean score (or the best worst score).
+proposal (with the values its own greedy choice reads, HybridTD3.decision_q); the decision is the
+proposal with the best mean score (or the best worst score).
 
 It measures whether the seeds' failures are their own (variance: an ensemble fixes them) or shared
 (bias: it does not). A user planner for `crane eval --planner module:factory` (examples/README.md);
@@ -54,7 +55,8 @@ class EnsemblePlanner(LearnedPlanner):
         """(actions, scores, tiers) as an agent's `candidates` (what the lidar shield chooses among).
 
         Tier 0: operation k at proposal p's speeds (each member's actor proposes one speed vector),
-        scored by the rule over the members' Q1_k; tier 1: the same reversed. The greedy decision is
+        scored by the rule over the members' greedy values (each member's decision_q); tier 1: the
+        same reversed. The greedy decision is
         the best of tier 0.
         """
         feats, speeds = [], []
@@ -66,8 +68,8 @@ class EnsemblePlanner(LearnedPlanner):
         x = torch.cat(speeds)  # (M proposals, 3 speeds)
         both = torch.cat([x, -x])  # tier 0, then tier 1
         n = both.shape[0]
-        # scores[j, p, k]: member j's Q1_k of proposal p (operation k at proposal p's speed x_pk)
-        scores = torch.stack([a.q1(h.expand(n, -1), both) for a, h in zip(self.members, feats)])
+        # scores[j, p, k]: member j's greedy value (decision_q) of operation k at proposal p's speed x_pk
+        scores = torch.stack([a.decision_q(h.expand(n, -1), both) for a, h in zip(self.members, feats)])
         agg = scores.mean(0) if self.rule == "mean" else scores.min(0).values  # (2M, 3)
         xs = both.cpu().numpy().astype(np.float32)
         actions = [(k, xs[p]) for p in range(n) for k in range(3)]

@@ -224,6 +224,53 @@ def test_policy_file_round_trip_gives_identical_actions(algo, tmp_path):
         np.testing.assert_array_equal(s1, s2)
 
 
+def test_hybrid_greedy_choice_reads_both_critics_and_exploring_reads_q1():
+    """Greedy: argmax_k min(Q1_k, Q2_k) at the actor's speeds; exploring (no noise, epsilon 0): Q1 alone;
+    the shield's candidates are scored by the greedy values."""
+    agent = new_agent("hybrid-td3", explore_noise=0.0)
+    batch = fixed_batch(agent)
+    for _ in range(3):
+        agent.update(batch)
+    seen_both = seen_one = 0
+    for win in _windows(agent, 12):
+        lid, vec = agent.inputs.tensors(*(w[None] for w in win))
+        with torch.inference_mode():
+            h = agent.encoder(lid, vec)
+            x = agent.speed_map(agent.actor(h))
+            q1, q2 = agent.q1(h, x)[0], agent.q2(h, x)[0]
+        (k_greedy, _), _ = agent.act(*win, explore=False, rng=np.random.default_rng(0))
+        (k_explore, _), _ = agent.act(*win, explore=True, rng=np.random.default_rng(0), epsilon=0.0)
+        assert k_greedy == int(torch.min(q1, q2).argmax()) and k_explore == int(q1.argmax())
+        _, scores, tiers = agent.candidates(*win)
+        np.testing.assert_allclose(scores[tiers == 0], torch.min(q1, q2).numpy(), atol=1e-5)
+        seen_both += int(k_greedy != int(q1.argmax()))
+        seen_one += 1
+    assert seen_one >= 6 and seen_both >= 1  # the two rules do differ on some of these windows
+
+
+def test_a_hybrid_policy_file_without_q2_decides_by_q1(tmp_path):
+    """Policy files written before the greedy choice read Q2 hold encoder, q1 and actor only."""
+    from safetensors.torch import load_file, save_file
+
+    agent = new_agent("hybrid-td3")
+    batch = fixed_batch(agent)
+    for _ in range(3):
+        agent.update(batch)
+    save_policy(agent, tmp_path)
+    tensors = load_file(str(tmp_path / "policy.safetensors"))
+    assert any(k.startswith("q2.") for k in tensors)
+    save_file({k: v for k, v in tensors.items() if not k.startswith("q2.")}, str(tmp_path / "policy.safetensors"))
+    old, _ = load_agent(tmp_path)
+    assert not old.decides_by_twins
+    for win in _windows(agent):
+        lid, vec = agent.inputs.tensors(*(w[None] for w in win))
+        with torch.inference_mode():
+            h = agent.encoder(lid, vec)
+            k_q1 = int(agent.q1(h, agent.speed_map(agent.actor(h))).argmax())
+        (k, _), _ = old.act(*win, explore=False, rng=np.random.default_rng(0))
+        assert k == k_q1
+
+
 def test_checkpoint_state_round_trips(algo):
     agent = new_agent(algo)
     batch = fixed_batch(agent)

@@ -165,7 +165,7 @@ def test_policy_file_holds_the_chosen_weights(tiny_set, tmp_path, which):
     assert meta["weights"] == which and meta["config"]["policy_weights"] == which
     saved = load_file(str(run / "policy.safetensors"))
     ckpt = torch.load(run / "checkpoints" / "last" / "agent.pt", weights_only=True)
-    for name in ("encoder", "q1", "actor"):
+    for name in ("encoder", "q1", "q2", "actor"):  # the smoke profile's hybrid: its greedy choice reads Q2
         for key in ckpt[f"module.{name}"]:
             want = ckpt[f"module.{name}_t" if which == "target" else f"module.{name}"][key]
             other = ckpt[f"module.{name}" if which == "target" else f"module.{name}_t"][key]

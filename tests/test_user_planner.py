@@ -148,7 +148,7 @@ def test_the_ensemble_example_of_one_policy_twice_is_that_policy():
 
 
 def test_the_ensemble_picks_the_best_worst_score_over_members_and_proposals():
-    """Against a direct computation: every member's Q1 on every member's speeds, min over members."""
+    """Against a direct computation: every member's greedy value on every member's speeds, min over members."""
     import torch
 
     from cranecli.world.env import TowerCraneEnv
@@ -172,7 +172,7 @@ def test_the_ensemble_picks_the_best_worst_score_over_members_and_proposals():
                 best = None
                 for p, xp in enumerate(props):
                     for op in range(3):
-                        worst = min(float(a.q1(h, xp[None])[0, op]) for a, h in zip(planner.members, hs))
+                        worst = min(float(a.decision_q(h, xp[None])[0, op]) for a, h in zip(planner.members, hs))
                         if best is None or worst > best[0]:
                             best = (worst, op, p)
             assert k == best[1]

@@ -7,6 +7,12 @@ features detached (as in DrQ / SAC-AE): one conv+LSTM pass per sample instead of
 makes the conv+LSTM trunk affordable on a CPU. A departure from the paper, where the actor and the
 critic each have their own trunk.
 
+Operation choice: exploring, k = argmax_k Q1_k(s, x) (Q1 is what the actor climbs); the greedy policy
+(evaluation, a saved policy) takes argmax_k min(Q1_k, Q2_k)(s, x), the pessimistic value the critic
+target uses. Measured on the default's three seeds (the same networks under both rules): validation
+0.728 -> 0.767 pooled, generalisation suite 75.8% -> 78.3% (+1.8, +2.8, +2.7 points per seed;
+docs/experiments.md). Exploration is left on Q1, so training is unchanged. A policy file written before 2026-12-18 holds no Q2 and decides by Q1.
+
 Actor objective: -sum_k Q1_k(s, x_k) (P-DQN style). With multi-pass critics each speed is pushed by its
 own Q_k, so the speeds of operations not chosen now stay useful for when they are chosen; the
 executed-k objective (-max_k Q_k) left those speeds untrained and the policy stalled (simplified task: 0.12 vs
@@ -46,6 +52,7 @@ class HybridTD3:
         nets = self.nets
         self.encoder, self.q1, self.q2, self.actor = nets.encoder, nets.q1, nets.q2, nets.actor
         self.encoder_t, self.q1_t, self.q2_t, self.actor_t = nets.encoder_t, nets.q1_t, nets.q2_t, nets.actor_t
+        self.decides_by_twins = True
         self.updates = 0
 
     # ------------------------------------------------------------------ acting
@@ -63,7 +70,7 @@ class HybridTD3:
         if explore:
             u = (u + torch.as_tensor(rng.normal(0.0, self.cfg.explore_noise, 3), dtype=torch.float32)).clamp(-1, 1)
         x = self.speed_map(u)
-        k = int(self.q1(h, x).argmax(dim=1).item())
+        k = int((self.q1(h, x) if explore else self.decision_q(h, x)).argmax(dim=1).item())
         if explore and rng.random() < epsilon:
             k = int(rng.integers(3))
         xs = x[0].cpu().numpy().astype(np.float32)
@@ -73,17 +80,29 @@ class HybridTD3:
     def candidates(self, lidar, state, achieved, goal):
         """The actions a shield may choose among (world/safety.py): (actions, scores, tiers).
 
-        Tier 0: each operation k at the actor's speed x_k, scored by Q1_k(s, x) (the greedy choice is
-        their argmax, the unshielded action). Tier 1: each operation reversed (-x_k), scored by
-        Q1_k(s, -x), for when no operation can go on the way the actor wants.
+        Tier 0: each operation k at the actor's speed x_k, scored by the greedy decision's value
+        (decision_q; their argmax is the unshielded action). Tier 1: each operation reversed (-x_k),
+        scored the same way, for when no operation can go on the way the actor wants.
         """
         lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
         h = self.encoder(lid, vec)
         x = self.speed_map(self.actor(h))
-        q = self.q1(h.expand(2, -1), torch.cat([x, -x])).cpu().numpy()
+        q = self.decision_q(h.expand(2, -1), torch.cat([x, -x])).cpu().numpy()
         xs = x[0].cpu().numpy().astype(np.float32)
         actions = [(k, xs) for k in range(3)] + [(k, -xs) for k in range(3)]
         return actions, np.concatenate([q[0], q[1]]), np.repeat([0, 1], 3)
+
+    def decision_q(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The values the greedy policy picks its operation by: min(Q1_k, Q2_k), or Q1_k for a policy
+        file without Q2."""
+        q = self.q1(h, x)
+        return torch.min(q, self.q2(h, x)) if self.decides_by_twins else q
+
+    def drop_policy_module(self, name: str) -> None:
+        """A policy file without `name` (only Q2 may be missing: files written before 2026-12-18)."""
+        if name != "q2":
+            raise KeyError(name)
+        self.decides_by_twins = False
 
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(3))
@@ -132,7 +151,7 @@ class HybridTD3:
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """What acting needs: the policy file holds only these."""
-        return {"encoder": self.encoder, "q1": self.q1, "actor": self.actor}
+        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return self.nets.optimizers()

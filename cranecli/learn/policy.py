@@ -88,6 +88,9 @@ def load_agent(directory: str | Path, device: str = "cpu"):
     for name, module in agent.policy_modules().items():
         prefix = name + "."
         sd = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+        if not sd and name == "q2" and hasattr(agent, "drop_policy_module"):
+            agent.drop_policy_module(name)  # a hybrid policy from before its greedy choice read Q2
+            continue
         try:
             module.load_state_dict(sd, strict=True)
         except RuntimeError as e:
