@@ -81,10 +81,13 @@ def read_reports(reports: Path) -> dict[str, pd.DataFrame]:
     return tables
 
 
-def run_folders(runs: Path, name: str) -> list[Path]:
-    """The reference run(s) of one method: runs/reference/NAME or its seeds NAME-s0, NAME-s1, ..."""
-    seeds = sorted(p for p in runs.glob(f"{name}-s*") if re.fullmatch(rf"{re.escape(name)}-s\d+", p.name))
-    return seeds or ([runs / name] if (runs / name).is_dir() else [])
+def run_folders(runs: Path, name: str, seed_list: str) -> list[Path]:
+    """The reference run(s) behind one report row: its seeds' folders NAME-s0, NAME-s1, ... or, for a
+    single-seed row, runs/reference/NAME itself where it exists (the layout before the seeds)."""
+    seeds = [int(x) for x in str(seed_list).split() if x.isdigit()]
+    if len(seeds) == 1 and (runs / name).is_dir():
+        return [runs / name]
+    return [runs / f"{name}-s{s}" for s in seeds if (runs / f"{name}-s{s}").is_dir()]
 
 
 def seed_mean_curve(folders: list[Path]) -> pd.Series | None:
@@ -246,7 +249,8 @@ def claims(tabs: dict[str, pd.DataFrame], runs: Path) -> list[str]:
         verdict = "it fails" if n.success_rate < 0.1 else "it learns, to a lower level"
         out.append(f"- **Without HER training fails:** {verdict} ({pct(n.success_rate)} {interval(n)}, "
                    f"{vs_first(n)} against {label(her, her.index[0])}).")
-    curves = {name: seed_mean_curve(run_folders(runs, name)) for name in her.index if strategies[name]}
+    curves = {name: seed_mean_curve(run_folders(runs, name, her.loc[name].seed_list))
+              for name in her.index if strategies[name]}
     curves = {k: v for k, v in curves.items() if v is not None and len(v)}
     prio = by_strategy.get("priority")
     if prio in curves and len(curves) > 1:
