@@ -7,8 +7,9 @@ protocol's reset options: the same lift, truck phases and env seed; a determinis
 same decisions, which the replay checks), and at the collision it records: the obstacle the load
 touched (static building or moving truck), the step, the operation and speeds of the fatal decision,
 the clearance the load had before it, the nearest lidar return the policy saw, and the critic's
-scores (Q1) of the six candidate actions (each operation at the actor's speed, and reversed) of the
-fatal decision (hybrid-td3 policies). Prints a summary; writes one row per collision with --out.
+scores of the six candidate actions (each operation at the actor's speed, and reversed) of the fatal
+decision (hybrid-td3 policies; the greedy choice's values, agent.candidates: Q1, or min(Q1, Q2) for
+a policy file with Q2). Prints a summary; writes one row per collision with --out.
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fatal operation slew / trolley / hoist: {ops[0]:.0%} / {ops[1]:.0%} / {ops[2]:.0%}; "
               f"all three speeds at the bound: {full:.0%}")
     if "q_chosen" in df:
-        print(f"critic at the fatal decision: Q1 of the chosen action median {df.q_chosen.median():.2f} "
+        print(f"critic at the fatal decision: value of the chosen action median {df.q_chosen.median():.2f} "
               f"(p10 {df.q_chosen.quantile(.1):.2f}, p90 {df.q_chosen.quantile(.9):.2f}); spread over the six "
               f"candidates median {df.q_spread.median():.2f}; chosen above -5 (collision not foreseen): "
               f"{(df.q_chosen > -5).mean():.0%}")
