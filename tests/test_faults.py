@@ -654,7 +654,9 @@ def test_sigint_and_sigterm_end_with_one_line_and_keep_earlier_artifacts(ws, sta
         time.sleep(0.3)
     time.sleep(1.0)
     proc.send_signal(sig)
-    out, err = proc.communicate(timeout=60)
+    # The interrupted command still writes its checkpoint or finishes its workers: about a second on a
+    # quiet machine, but past 60 s when other jobs load both cores (measured 2026-12-18, load average 8).
+    out, err = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert "Traceback" not in err, err
     # pybullet's C library prints its build date on import; it is not crane's to silence
