@@ -654,8 +654,8 @@ def test_sigint_and_sigterm_end_with_one_line_and_keep_earlier_artifacts(ws, sta
         time.sleep(0.3)
     time.sleep(1.0)
     proc.send_signal(sig)
-    # The interrupted command still writes its checkpoint or finishes its workers: about a second on a
-    # quiet machine, but past 60 s when other jobs load both cores (measured 2026-12-18, load average 8).
+    # The interrupted command still writes its checkpoint or stops its workers; with other jobs loading
+    # both cores (2026-12-18, load average about 8) that took more than 60 s.
     out, err = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert "Traceback" not in err, err
