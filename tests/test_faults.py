@@ -647,16 +647,17 @@ def test_sigint_and_sigterm_end_with_one_line_and_keep_earlier_artifacts(ws, sta
     before = snapshot(ws / "ev") if stage == "eval" else None
     t0 = time.time()
     time.sleep(0.01)
+    # SIGINT at its default in the child, as in a terminal: a shell starts background jobs with SIGINT
+    # ignored, and a suite run from such a job would otherwise hand that on (the command then runs on).
     proc = subprocess.Popen([sys.executable, "-m", "cranecli.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=child_env())
+                            stderr=subprocess.PIPE, text=True, env=child_env(),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and not ready():
         time.sleep(0.3)
     time.sleep(1.0)
     proc.send_signal(sig)
-    # The interrupted command still writes its checkpoint or stops its workers; with other jobs loading
-    # both cores (2026-12-18, load average about 8) that took more than 60 s.
-    out, err = proc.communicate(timeout=300)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
     assert "Traceback" not in err, err
     # pybullet's C library prints its build date on import; it is not crane's to silence
