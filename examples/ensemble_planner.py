@@ -56,8 +56,7 @@ class EnsemblePlanner(LearnedPlanner):
 
         Tier 0: operation k at proposal p's speeds (each member's actor proposes one speed vector),
         scored by the rule over the members' greedy values (each member's decision_q); tier 1: the
-        same reversed. The greedy decision is
-        the best of tier 0.
+        same reversed. The greedy decision is the best of tier 0.
         """
         feats, speeds = [], []
         for a in self.members:
@@ -77,14 +76,10 @@ class EnsemblePlanner(LearnedPlanner):
         return actions, agg.cpu().numpy().reshape(-1), tiers
 
     def decide(self, lidar, state, achieved, goal):
+        if self.shield is not None:  # LearnedPlanner's shielded decision, over these candidates
+            return super().decide(lidar, state, achieved, goal)
         actions, scores, tiers = self.candidates(lidar, state, achieved, goal)
-        greedy = int(np.argmax(np.where(tiers == 0, scores, -np.inf)))
-        if self.shield is None:
-            return actions[greedy]
-        scan = lidar[-1].reshape(self._scan_shape) * self._max_range
-        pick, _ = self.shield.choose(scan, achieved[-1], self.action_mode, actions, scores, tiers)
-        self.interventions += int(pick != greedy)
-        return actions[pick]
+        return actions[int(np.argmax(np.where(tiers == 0, scores, -np.inf)))]
 
 
 def planner() -> EnsemblePlanner:

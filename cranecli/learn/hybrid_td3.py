@@ -42,6 +42,7 @@ from .networks import MultiPassQ
 class HybridTD3:
     name = "hybrid-td3"
     action_mode = "hybrid"
+    optional_policy_modules = ("q2",)  # policy files written before 2026-12-18 hold no Q2
     action_dim = 4
 
     def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):

@@ -88,8 +88,8 @@ def load_agent(directory: str | Path, device: str = "cpu"):
     for name, module in agent.policy_modules().items():
         prefix = name + "."
         sd = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
-        if not sd and name == "q2" and hasattr(agent, "drop_policy_module"):
-            agent.drop_policy_module(name)  # a hybrid policy from before its greedy choice read Q2
+        if not sd and name in getattr(agent, "optional_policy_modules", ()):
+            agent.drop_policy_module(name)  # e.g. a hybrid policy from before its greedy choice read Q2
             continue
         try:
             module.load_state_dict(sd, strict=True)
@@ -158,12 +158,17 @@ class LearnedPlanner:
         if self.shield is None:
             action, _ = self.agent.act(lidar, state, achieved, goal, explore=False, rng=self._rng)
             return action
-        actions, scores, tiers = self.agent.candidates(lidar, state, achieved, goal)
+        actions, scores, tiers = self.candidates(lidar, state, achieved, goal)
         greedy = int(np.flatnonzero(tiers == 0)[np.argmax(scores[tiers == 0])])
         scan = lidar[-1].reshape(self._scan_shape) * self._max_range
         pick, _ = self.shield.choose(scan, achieved[-1], self.action_mode, actions, scores, tiers)
         self.interventions += int(pick != greedy)
         return actions[pick]
+
+
+    def candidates(self, lidar, state, achieved, goal):
+        """What the shield chooses among: the agent's candidates (a planner on several agents overrides this)."""
+        return self.agent.candidates(lidar, state, achieved, goal)
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu",
