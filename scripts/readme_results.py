@@ -29,7 +29,8 @@ LEARNED = ("hybrid-td3", "hybrid-td3-priority", "td3", "dueling-dqn")
 HYBRIDS = ("hybrid-td3", "hybrid-td3-priority")
 SUFFIX = {"td3": " (continuous)", "dueling-dqn": " (Guo et al.)", "grid": " (full knowledge)"}
 REPORTS = {"test": "reference", "suite": "reference-suite", "shield": "reference-shield",
-           "suite_shield": "reference-suite-shield", "her": "reference-her-ablation"}
+           "suite_shield": "reference-suite-shield", "her": "reference-her-ablation",
+           "her_suite": "reference-her-ablation-suite"}
 REQUIRED = ("test", "suite", "her")
 FIGURES = (("reference-her-ablation/figures/learning_curves.png", "learning curves of the HER ablation",
             "Learning curves of the HER ablation: success per epoch on the training episodes (left) and on "
@@ -139,6 +140,14 @@ def label(t: pd.DataFrame, name: str) -> str:
 def her_of(t: pd.DataFrame, name: str) -> str | None:
     m = re.search(r"\(HER (\w+)\)", str(t.loc[name, "method"]))
     return m.group(1) if m else None
+
+
+def q1_note(table: pd.DataFrame) -> str:
+    """Said when a report's rows are evaluations that chose the operation by Q1 alone (folders NAME-q1:
+    runs trained before the greedy choice read both critics, compared on that rule)."""
+    if any(str(r).endswith("-q1") for r in table["run"]):
+        return "; every row chooses its operation by Q1 alone, the rule its runs were trained and evaluated under"
+    return ""
 
 
 def seeds_note(table: pd.DataFrame) -> str:
@@ -291,9 +300,13 @@ def section(reports: Path, runs: Path) -> str:
         if key in tabs:
             lines += [title, "", *success_table(tabs[key], (*LEARNED, "grid")), ""]
     her = tabs["her"]
-    lines += ["**HER ablation** (Fig. 5 counterpart, hybrid TD3; `reports/reference-her-ablation`):", "",
-              *success_table(her, tuple(her.index)), "", "Against the paper's claims:", "",
-              *claims(tabs, runs), ""]
+    lines += [f"**HER ablation** (Fig. 5 counterpart, hybrid TD3; `reports/reference-her-ablation`{q1_note(her)}):",
+              "", *success_table(her, tuple(her.index)), ""]
+    if "her_suite" in tabs:
+        hs = tabs["her_suite"]
+        lines += [f"**HER ablation on the suite** (`reports/reference-her-ablation-suite`{q1_note(hs)}):", "",
+                  *success_table(hs, tuple(hs.index)), ""]
+    lines += ["Against the paper's claims:", "", *claims(tabs, runs), ""]
     for rel, alt, caption in FIGURES:
         if (reports / rel).exists():
             lines += [f"![{alt}](reports/{rel})", "", caption, ""]

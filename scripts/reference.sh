@@ -98,7 +98,19 @@ crane compare $(FOLDER=suite ref $learned) runs/reference/grid/suite --out repor
 crane compare $(FOLDER=eval-shield ref $learned) runs/reference/grid --out reports/reference-shield
 # shellcheck disable=SC2046,SC2086
 crane compare $(FOLDER=suite-shield ref $learned) runs/reference/grid/suite --out reports/reference-suite-shield
+# The committed HER ablation's near and no-HER runs decide by Q1 (trained before the greedy choice read Q2,
+# commit dbfd49d): the default's row reads its Q1 evaluations of the same networks (eval-q1, suite-q1) where
+# they exist, so every row of the ablation decides by one rule. A fresh run of this script has none: all min(Q1, Q2).
+her_default() {  # FOLDER: eval or suite
+  for s in $seeds; do
+    d=runs/reference/hybrid-td3-s$s
+    if [ -d "$d/$1-q1" ]; then echo "$d/$1-q1"; elif [ "$1" = eval ]; then echo "$d"; else echo "$d/$1"; fi
+  done
+}
 # shellcheck disable=SC2046
-crane compare $(ref hybrid-td3 hybrid-td3-her-near hybrid-td3-her-none) --out reports/reference-her-ablation
+crane compare $(her_default eval) $(ref hybrid-td3-her-near hybrid-td3-her-none) --out reports/reference-her-ablation
+# shellcheck disable=SC2046
+crane compare $(her_default suite) $(FOLDER=suite ref hybrid-td3-her-near hybrid-td3-her-none) \
+  --out reports/reference-her-ablation-suite
 # The README's results section, from these reports.
 python scripts/readme_results.py
