@@ -271,6 +271,68 @@ def test_a_hybrid_policy_file_without_q2_decides_by_q1(tmp_path):
         assert k == k_q1
 
 
+def _critic_loss_by_hand(agent, batch, seed: int) -> float:
+    """The critic loss of the next update, written out: every head regresses on r + disc * the min over
+    all target heads (for the hybrid, of the best operation k)."""
+    cfg = agent.cfg
+    lid, vec = agent.inputs.batch(batch, "obs_")
+    nlid, nvec = agent.inputs.batch(batch, "next_")
+    act = torch.as_tensor(batch["action"])
+    r, disc = torch.as_tensor(batch["reward"]), torch.as_tensor(batch["discount"])
+    torch.manual_seed(seed)  # the target policy's smoothing noise, drawn as the update draws it
+    with torch.no_grad():
+        hn = agent.encoder_t(nlid, nvec)
+        un = agent.actor_t(hn)
+        un = un + (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+        h = agent.encoder(lid, vec)
+        if agent.name == "hybrid-td3":
+            xn = agent.speed_map(un.clamp(-1, 1))
+            qn = torch.stack([q(hn, xn) for q in agent.nets.qs_t]).min(0).values.max(1).values
+            k = act[:, 0].long()[:, None]
+            qs = [q(h, act[:, 1:]).gather(1, k).squeeze(1) for q in agent.nets.qs]
+        else:
+            qn = torch.stack([q(hn, un.clamp(-1, 1)) for q in agent.nets.qs_t]).min(0).values
+            qs = [q(h, act) for q in agent.nets.qs]
+        y = r + disc * qn
+        return float(sum(((q - y) ** 2).mean() for q in qs))
+
+
+@pytest.mark.parametrize("name", ["hybrid-td3", "td3"])
+def test_more_critic_heads_all_learn_and_the_target_takes_their_min(name, tmp_path):
+    agent = new_agent(name, critics=4)
+    assert len(agent.nets.qs) == 4 and {"q3", "q4", "q3_t", "q4_t"} <= set(agent.modules())
+    assert sum(p.numel() for p in agent.nets.critic_params) == sum(
+        p.numel() for m in (agent.encoder, *agent.nets.qs) for p in m.parameters())
+    batch = fixed_batch(agent)
+    agent.update(batch)  # the targets differ from the online heads after the first actor step
+    agent.update(batch)
+    before = [p.detach().clone() for p in agent.nets.qs[3].parameters()]
+    expected = _critic_loss_by_hand(agent, batch, seed=7)
+    torch.manual_seed(7)
+    assert agent.update(batch)["critic_loss"] == pytest.approx(expected, rel=1e-5)
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.nets.qs[3].parameters()))  # q4 trained
+
+
+def test_hybrid_greedy_choice_with_more_heads_is_their_min_and_files_keep_them(tmp_path):
+    agent = new_agent("hybrid-td3", critics=4)
+    batch = fixed_batch(agent)
+    for _ in range(3):
+        agent.update(batch)
+    save_policy(agent, tmp_path)
+    reloaded, _ = load_agent(tmp_path)
+    assert len(reloaded.nets.qs) == 4 and reloaded.decides_by_twins
+    for win in _windows(agent):
+        lid, vec = agent.inputs.tensors(*(w[None] for w in win))
+        with torch.inference_mode():
+            h = agent.encoder(lid, vec)
+            x = agent.speed_map(agent.actor(h))
+            lowest = torch.stack([q(h, x)[0] for q in agent.nets.qs]).min(0).values
+        (k, _), stored = agent.act(*win, explore=False, rng=np.random.default_rng(0))
+        assert k == int(lowest.argmax())
+        _, again = reloaded.act(*win, explore=False, rng=np.random.default_rng(0))
+        np.testing.assert_array_equal(stored, again)
+
+
 def test_checkpoint_state_round_trips(algo):
     agent = new_agent(algo)
     batch = fixed_batch(agent)

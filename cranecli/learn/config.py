@@ -78,6 +78,10 @@ class TrainConfig:
     # learned sooner on the toy task within a CPU budget (README, departures).
     polyak: float = 0.99
     policy_delay: int = 2
+    # Critic heads on the shared encoder (TD3's twins: 2). With more, the target takes the min over all
+    # of them (Maxmin Q-learning, Lan et al. 2020) and the hybrid's greedy choice their min; the actor
+    # still climbs Q1. Being measured on the default's three seeds (docs/experiments.md).
+    critics: int = 2
     explore_noise: float = 0.1
     target_noise: float = 0.1
     target_noise_clip: float = 0.3
@@ -246,7 +250,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
     "warmup_episodes": Range(0, MAX_EPISODES), "buffer_steps": Range(1, 10**9), "lr": Range(0, 10),
     "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
-    "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
+    "policy_delay": Range(1, 1000), "critics": Range(2, 16), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
     "torch_threads": Range(1, 1024),

@@ -13,6 +13,7 @@ target uses. Measured on the default's three seeds (the same networks under both
 0.728 -> 0.767 pooled, generalisation suite 75.8% -> 78.3% (+1.8, +2.8, +2.7 points per seed), the
 paper's 60 test lifts 85.6% -> 83.7% (within their noise; docs/experiments.md). Exploration is left
 on Q1, so training is unchanged. A policy file written before 2026-12-18 holds no Q2 and decides by Q1.
+With `TrainConfig.critics` N > 2 heads, the target and the greedy choice take the min over all N.
 
 Actor objective: -sum_k Q1_k(s, x_k) (P-DQN style). With multi-pass critics each speed is pushed by its
 own Q_k, so the speeds of operations not chosen now stay useful for when they are chosen; the
@@ -34,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .parts import Inputs, TwinCriticNets, finite_or_raise
+from .parts import Inputs, TwinCriticNets, finite_or_raise, lowest, sum_losses
 from .config import TrainConfig
 from .networks import MultiPassQ
 
@@ -95,10 +96,11 @@ class HybridTD3:
         return actions, np.concatenate([q[0], q[1]]), np.repeat([0, 1], 3)
 
     def decision_q(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """The values the greedy policy picks its operation by: min(Q1_k, Q2_k), or Q1_k for a policy
-        file without Q2."""
-        q = self.q1(h, x)
-        return torch.min(q, self.q2(h, x)) if self.decides_by_twins else q
+        """The values the greedy policy picks its operation by: the min over the critic heads
+        (min(Q1_k, Q2_k) for the twins), or Q1_k for a policy file without Q2."""
+        if not self.decides_by_twins:
+            return self.q1(h, x)
+        return lowest(q(h, x) for q in self.nets.qs)
 
     def drop_policy_module(self, name: str) -> None:
         """A policy file without `name` (only Q2 may be missing: files written before 2026-12-18)."""
@@ -127,15 +129,14 @@ class HybridTD3:
             un = self.actor_t(hn)
             noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             xn = self.speed_map((un + noise).clamp(-1, 1))
-            qn = torch.min(self.q1_t(hn, xn), self.q2_t(hn, xn)).max(dim=1).values
+            qn = lowest(q(hn, xn) for q in self.nets.qs_t).max(dim=1).values
             y = r + disc * qn
 
         h = self.encoder(lid, vec)
-        q1 = self.q1(h, x).gather(1, k[:, None]).squeeze(1)
-        q2 = self.q2(h, x).gather(1, k[:, None]).squeeze(1)
-        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        qk = [q(h, x).gather(1, k[:, None]).squeeze(1) for q in self.nets.qs]
+        critic_loss = sum_losses(F.mse_loss(q, y) for q in qk)
         self.nets.critic_step(critic_loss)
-        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
+        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(qk[0].mean().item())}
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
@@ -153,7 +154,7 @@ class HybridTD3:
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """What acting needs: the policy file holds only these."""
-        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor}
+        return {"encoder": self.encoder, **self.nets.critic_heads(), "actor": self.actor}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return self.nets.optimizers()
