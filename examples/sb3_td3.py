@@ -9,7 +9,7 @@ Evaluate with the paper's protocol and compare like any run:
 
     CRANE_SB3_RUN=runs/sb3-td3-s0 crane eval --planner examples.sb3_td3:planner \
         --run-name runs/sb3-td3-s0 --trials 600
-    crane compare runs/reference/td3 runs/sb3-td3-s0 --no-pool
+    crane compare runs/reference/td3-s0 runs/reference/td3-s1 runs/reference/td3-s2 runs/sb3-td3-s0
 
 What it takes for SB3 to get the right rewards and to learn: `copy_info_dict=True` (the relabelled
 rewards need each step's info; without it compute_reward raises), `NormalisedGoals` (goals in

@@ -42,11 +42,13 @@ def edit(root: Path, report: str, run: str, **values) -> None:
 def test_pooled_row_and_an_interval_reaching_zero(tmp_path):
     root = make_root(tmp_path)
     edit(root, "reference", "hybrid-td3", seeds=3, seed_rates="0.700 0.800 0.900")
+    edit(root, "reference", "dueling-dqn", seeds=1, seed_rates="0.603")
     edit(root, "reference", "td3", diff=-0.03, diff_ci95_low=-0.12, diff_ci95_high=0.05)
     assert rr.main(["--root", str(root)]) == 0
     text = (root / "README.md").read_text()
     assert text.startswith("# x\n\n" + rr.BEGIN) and text.endswith(rr.END + "\n\n## after\n")
-    assert "| 3 | **83.3% [74.2%, 91.2%]** | 70.0% / 80.0% / 90.0% |" in text
+    assert "| 3 | **83.7% [73.4%, 91.7%]** | 70.0% / 80.0% / 90.0% |" in text
+    assert "| 1 | 60.3% [49.0%, 71.2%] | 60.3% |" in text
     assert "1 to 3 seeds per learned method, pooled" in text
     assert "test set ahead, not settled (an interval reaches 0) (+3.0 points over td3 [-5.0, +12.0]" in text
     assert "suite yes (" in text
@@ -58,6 +60,10 @@ def test_pooled_row_and_an_interval_reaching_zero(tmp_path):
 def test_the_committed_runs_give_the_convergence_claim():
     text = rr.section(ROOT / "reports", ROOT / "runs" / "reference")
     assert "**Priority HER converges earliest:**" in text
+    # The ablation's committed rows all decide by Q1 (the default's eval-q1 / suite-q1 beside the
+    # Q1-era HER runs), and the section says so for both tables.
+    assert text.count("every row chooses its operation by Q1 alone") == 2
+    assert "**HER ablation on the suite**" in text
 
 
 @pytest.mark.parametrize("fault", ["missing report", "bad table", "no markers", "stale"])

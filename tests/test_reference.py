@@ -44,8 +44,7 @@ def test_reference_policy_retraces_its_committed_paths(name, tmp_path):
     assert res.exit_code == 0, res.output
     now_trials = pd.read_parquet(run / "eval" / "trials.parquet")
     committed_trials = pd.read_parquet(REFERENCE / name / "eval" / "trials.parquet")
-    # drive_events was added after the single-seed references were evaluated; compare fills it from their paths.
-    assert [c for c in now_trials.columns if c != "drive_events" or c in committed_trials] == list(committed_trials.columns)
+    assert list(now_trials.columns) == list(committed_trials.columns)
     keys = ["trial", "world_id", "task_id", "repeat", "env_seed"]
     pd.testing.assert_frame_equal(now_trials[keys], committed_trials[keys].head(TRIALS))
 
@@ -61,6 +60,6 @@ def test_reference_policy_retraces_its_committed_paths(name, tmp_path):
 
 
 def test_every_learned_reference_is_covered():
-    """Three seeds of each compared method (scripts/reference.sh); the single-seed Dueling-DQN until its seeds land."""
-    expected = {f"{m}-s{s}" for m in ("hybrid-td3", "td3") for s in (0, 1, 2)} | {"dueling-dqn"}
-    assert expected <= set(LEARNED)
+    """Three seeds of each compared method (scripts/reference.sh), and policies of those only."""
+    expected = {f"{m}-s{s}" for m in ("hybrid-td3", "td3", "dueling-dqn") for s in (0, 1, 2)}
+    assert expected == set(LEARNED)
