@@ -80,7 +80,7 @@ class TrainConfig:
     policy_delay: int = 2
     # Critic heads on the shared encoder (TD3's twins: 2). With more, the target takes the min over all
     # of them (Maxmin Q-learning, Lan et al. 2020) and the hybrid's greedy choice their min; the actor
-    # still climbs Q1. Being measured on the default's three seeds (docs/experiments.md).
+    # still climbs Q1. Not yet measured (docs/experiments.md, "Options tried and left out").
     critics: int = 2
     explore_noise: float = 0.1
     target_noise: float = 0.1
