@@ -5,6 +5,8 @@ to bottom."""
 from __future__ import annotations
 
 import copy
+import functools
+import operator
 
 import numpy as np
 import torch
@@ -73,20 +75,12 @@ def finite_or_raise(losses: dict[str, float]) -> dict[str, float]:
 
 def lowest(values) -> torch.Tensor:
     """Elementwise min over the critic heads' values (min(Q1, Q2) for the twins)."""
-    values = iter(values)
-    out = next(values)
-    for v in values:
-        out = torch.min(out, v)
-    return out
+    return functools.reduce(torch.min, values)
 
 
 def sum_losses(losses) -> torch.Tensor:
-    """The heads' losses added in order (loss_1 + loss_2 for the twins)."""
-    losses = iter(losses)
-    out = next(losses)
-    for v in losses:
-        out = out + v
-    return out
+    """The heads' losses added in order (loss_1 + loss_2 for the twins, no 0 + in front)."""
+    return functools.reduce(operator.add, losses)
 
 
 def adam(params, lr: float) -> torch.optim.Optimizer:

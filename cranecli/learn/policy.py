@@ -165,7 +165,6 @@ class LearnedPlanner:
         self.interventions += int(pick != greedy)
         return actions[pick]
 
-
     def candidates(self, lidar, state, achieved, goal):
         """What the shield chooses among: the agent's candidates (a planner on several agents overrides this)."""
         return self.agent.candidates(lidar, state, achieved, goal)
