@@ -30,13 +30,14 @@ class HoldPlanner(LearnedPlanner):
         self.margin = float(margin)
         super().__init__(agent, {**meta, "config": {**meta["config"], "hold_margin": self.margin, "policy": run}})
         self.name = f"{agent.name}+hold{self.margin:g}"
+        self.decision = f"{agent.decision}, the previous operation's value raised by {self.margin:g}"
 
     def reset(self, env: Any, obs: dict) -> None:
         super().reset(env, obs)
         self.prev = None
 
     def decide(self, lidar, state, achieved, goal):
-        # tier 0 of the candidates: each operation at the actor's speeds, scored by Q1_k
+        # tier 0 of the candidates: each operation at the actor's speeds, scored by the greedy rule (agent.decision)
         actions, scores, _ = self.agent.candidates(lidar, state, achieved, goal)
         q = np.array(scores[:3], dtype=np.float64)
         if self.prev is not None:

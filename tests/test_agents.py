@@ -261,7 +261,8 @@ def test_a_hybrid_policy_file_without_q2_decides_by_q1(tmp_path):
     assert any(k.startswith("q2.") for k in tensors)
     save_file({k: v for k, v in tensors.items() if not k.startswith("q2.")}, str(tmp_path / "policy.safetensors"))
     old, _ = load_agent(tmp_path)
-    assert not old.decides_by_twins
+    assert not old.decides_by_twins and old.decision == "argmax_k Q1_k at the actor's speeds"
+    assert agent.decision == "argmax_k min(Q1_k, Q2_k) at the actor's speeds"
     for win in _windows(agent):
         lid, vec = agent.inputs.tensors(*(w[None] for w in win))
         with torch.inference_mode():
@@ -321,6 +322,7 @@ def test_hybrid_greedy_choice_with_more_heads_is_their_min_and_files_keep_them(t
     save_policy(agent, tmp_path)
     reloaded, _ = load_agent(tmp_path)
     assert len(reloaded.nets.qs) == 4 and reloaded.decides_by_twins
+    assert reloaded.decision == "argmax_k min(Q1_k, Q2_k, Q3_k, Q4_k) at the actor's speeds"
     for win in _windows(agent):
         lid, vec = agent.inputs.tensors(*(w[None] for w in win))
         with torch.inference_mode():

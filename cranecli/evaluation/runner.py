@@ -750,6 +750,9 @@ def _summary_header(plan: EvalPlan, wall_s: float) -> dict[str, Any]:
             "run": str(req.run_dir),
             "config_digest": config_digest(conf),
             "shield_margin": getattr(getattr(planner, "shield", None), "margin", None),
+            # How a learned planner picks its action (LearnedPlanner.decision); None where a planner
+            # does not say.
+            "decision": getattr(planner, "decision", None),
             "config": conf,
             "inputs": inputs,
         },

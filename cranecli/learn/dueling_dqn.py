@@ -121,6 +121,7 @@ class DuelingHead(nn.Module):
 class DuelingDQN:
     name = "dueling-dqn"
     action_mode = "discrete"
+    decision = "argmax of the dueling Q over Guo's actions"
     action_dim = 1
 
     def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):

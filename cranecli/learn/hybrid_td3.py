@@ -102,6 +102,14 @@ class HybridTD3:
             return self.q1(h, x)
         return lowest(q(h, x) for q in self.nets.qs)
 
+    @property
+    def decision(self) -> str:
+        """The greedy rule in words, recorded with every evaluation (summary.json's policy)."""
+        if not self.decides_by_twins:
+            return "argmax_k Q1_k at the actor's speeds"
+        heads = ", ".join(f"Q{i + 1}_k" for i in range(len(self.nets.qs)))
+        return f"argmax_k min({heads}) at the actor's speeds"
+
     def drop_policy_module(self, name: str) -> None:
         """A policy file without `name` (only Q2 may be missing: files written before 2026-12-18)."""
         if name != "q2":

@@ -134,6 +134,9 @@ class LearnedPlanner:
         self.agent, self.meta, self.shield = agent, meta, shield
         self.name = agent.name + ("+shield" if shield is not None else "")
         self.action_mode = agent.action_mode
+        # The greedy rule in words (the shield, where there is one, picks among candidates scored by
+        # it); a subclass that decides otherwise says so here.
+        self.decision = agent.decision
         self.config = meta["config"]
         env = agent.cfg.env
         self._scan_shape = (env.lidar.rows, env.lidar.columns)

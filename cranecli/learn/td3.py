@@ -52,6 +52,7 @@ _STOP_MASKS = [np.array(m, dtype=np.float32) for m in
 class TD3:
     name = "td3"
     action_mode = "continuous"
+    decision = "the actor's speeds"
     action_dim = 3
 
     def __init__(self, cfg: TrainConfig, device: torch.device | str = "cpu"):
