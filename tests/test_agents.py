@@ -299,40 +299,19 @@ def _critic_loss_by_hand(agent, batch, seed: int) -> float:
 
 
 @pytest.mark.parametrize("name", ["hybrid-td3", "td3"])
-def test_more_critic_heads_all_learn_and_the_target_takes_their_min(name, tmp_path):
-    agent = new_agent(name, critics=4)
-    assert len(agent.nets.qs) == 4 and {"q3", "q4", "q3_t", "q4_t"} <= set(agent.modules())
+def test_both_critics_learn_and_the_target_takes_their_min(name, tmp_path):
+    agent = new_agent(name)
+    assert len(agent.nets.qs) == 2 and {"q1", "q2", "q1_t", "q2_t"} <= set(agent.modules())
     assert sum(p.numel() for p in agent.nets.critic_params) == sum(
         p.numel() for m in (agent.encoder, *agent.nets.qs) for p in m.parameters())
     batch = fixed_batch(agent)
     agent.update(batch)  # the targets differ from the online heads after the first actor step
     agent.update(batch)
-    before = [p.detach().clone() for p in agent.nets.qs[3].parameters()]
+    before = [p.detach().clone() for p in agent.nets.qs[1].parameters()]
     expected = _critic_loss_by_hand(agent, batch, seed=7)
     torch.manual_seed(7)
     assert agent.update(batch)["critic_loss"] == pytest.approx(expected, rel=1e-5)
-    assert any(not torch.equal(b, p) for b, p in zip(before, agent.nets.qs[3].parameters()))  # q4 trained
-
-
-def test_hybrid_greedy_choice_with_more_heads_is_their_min_and_files_keep_them(tmp_path):
-    agent = new_agent("hybrid-td3", critics=4)
-    batch = fixed_batch(agent)
-    for _ in range(3):
-        agent.update(batch)
-    save_policy(agent, tmp_path)
-    reloaded, _ = load_agent(tmp_path)
-    assert len(reloaded.nets.qs) == 4 and reloaded.decides_by_twins
-    assert reloaded.decision == "argmax_k min(Q1_k, Q2_k, Q3_k, Q4_k) at the actor's speeds"
-    for win in _windows(agent):
-        lid, vec = agent.inputs.tensors(*(w[None] for w in win))
-        with torch.inference_mode():
-            h = agent.encoder(lid, vec)
-            x = agent.speed_map(agent.actor(h))
-            lowest = torch.stack([q(h, x)[0] for q in agent.nets.qs]).min(0).values
-        (k, _), stored = agent.act(*win, explore=False, rng=np.random.default_rng(0))
-        assert k == int(lowest.argmax())
-        _, again = reloaded.act(*win, explore=False, rng=np.random.default_rng(0))
-        np.testing.assert_array_equal(stored, again)
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.nets.qs[1].parameters()))  # q2 trained
 
 
 def test_checkpoint_state_round_trips(algo):

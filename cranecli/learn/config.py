@@ -78,10 +78,6 @@ class TrainConfig:
     # learned sooner on the toy task within a CPU budget (README, departures).
     polyak: float = 0.99
     policy_delay: int = 2
-    # Critic heads on the shared encoder (TD3's twins: 2). With more, the target takes the min over all
-    # of them (Maxmin Q-learning, Lan et al. 2020) and the hybrid's greedy choice their min; the actor
-    # still climbs Q1. Not yet measured (docs/experiments.md, "Options tried and left out").
-    critics: int = 2
     explore_noise: float = 0.1
     target_noise: float = 0.1
     target_noise_clip: float = 0.3
@@ -102,9 +98,11 @@ class TrainConfig:
     eval_tasks: int = 60
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
-    # teacher and each decision held for several steps trained worse and are gone (docs/experiments.md).
+    # teacher, each decision held for several steps and more than two critic heads (Maxmin) trained
+    # worse and are gone (docs/experiments.md).
     RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0,
-                                         "teacher": {"enabled": False, "margin": 0.5}, "hold_steps": 1}
+                                         "teacher": {"enabled": False, "margin": 0.5}, "hold_steps": 1,
+                                         "critics": 2}
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -250,7 +248,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
     "warmup_episodes": Range(0, MAX_EPISODES), "buffer_steps": Range(1, 10**9), "lr": Range(0, 10),
     "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
-    "policy_delay": Range(1, 1000), "critics": Range(2, 16), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
+    "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
     "torch_threads": Range(1, 1024),

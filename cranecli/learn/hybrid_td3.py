@@ -13,7 +13,6 @@ target uses. Measured on the default's three seeds (the same networks under both
 0.728 -> 0.767 pooled, generalisation suite 75.8% -> 78.3% (+1.8, +2.8, +2.7 points per seed), the
 paper's 60 test lifts 85.6% -> 83.7% (within their noise; docs/experiments.md). Exploration is left
 on Q1, so training is unchanged. A policy file written before 2026-12-18 holds no Q2 and decides by Q1.
-With `TrainConfig.critics` N > 2 heads, the target and the greedy choice take the min over all N.
 
 Actor objective: -sum_k Q1_k(s, x_k) (P-DQN style). With multi-pass critics each speed is pushed by its
 own Q_k, so the speeds of operations not chosen now stay useful for when they are chosen; the

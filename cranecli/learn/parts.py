@@ -95,7 +95,7 @@ def adam(params, lr: float) -> torch.optim.Optimizer:
 class TwinCriticNets:
     """The networks and optimisers both TD3 agents own: one encoder shared by twin critics (trained by
     the critic loss), an actor head on the encoder's detached features, and target copies of all four.
-    With `TrainConfig.critics` above 2 the critic heads are q1 .. qN (`qs`, targets `qs_t`).
+    The heads are also a list (`qs`, targets `qs_t`), which the updates' min and loss sum read.
 
     The agents differ only in the critic heads they pass (multi-pass Q_k or one Q value) and in the
     math of their update; construction, optimiser steps, target updates and checkpoint views live here.
@@ -106,7 +106,7 @@ class TwinCriticNets:
         self.cfg = cfg
         self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(env, n.goal_scales))
         h = self.encoder.out_dim
-        self.qs = [make_q(h, n.hidden) for _ in range(cfg.critics)]
+        self.qs = [make_q(h, n.hidden) for _ in range(2)]
         self.q1, self.q2 = self.qs[:2]
         self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
         init_orthogonal(self.encoder)
