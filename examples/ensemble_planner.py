@@ -49,6 +49,9 @@ class EnsemblePlanner(LearnedPlanner):
         config = {**meta["config"], "ensemble": runs, "ensemble_rule": rule, "shield_margin": shield_margin}
         super().__init__(agents[0], {**meta, "config": config}, shield)
         self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
+        # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
+        self.decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
+                         "each member's proposals")
 
     @torch.inference_mode()
     def candidates(self, lidar, state, achieved, goal):
