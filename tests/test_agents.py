@@ -273,8 +273,8 @@ def test_a_hybrid_policy_file_without_q2_decides_by_q1(tmp_path):
 
 
 def _critic_loss_by_hand(agent, batch, seed: int) -> float:
-    """The critic loss of the next update, written out: every head regresses on r + disc * the min over
-    all target heads (for the hybrid, of the best operation k)."""
+    """The critic loss of the next update, written out: both heads regress on r + disc * min(Q1', Q2')
+    of the target heads (for the hybrid, of the best operation k)."""
     cfg = agent.cfg
     lid, vec = agent.inputs.batch(batch, "obs_")
     nlid, nvec = agent.inputs.batch(batch, "next_")
@@ -288,12 +288,12 @@ def _critic_loss_by_hand(agent, batch, seed: int) -> float:
         h = agent.encoder(lid, vec)
         if agent.name == "hybrid-td3":
             xn = agent.speed_map(un.clamp(-1, 1))
-            qn = torch.stack([q(hn, xn) for q in agent.nets.qs_t]).min(0).values.max(1).values
+            qn = torch.stack([q(hn, xn) for q in (agent.nets.q1_t, agent.nets.q2_t)]).min(0).values.max(1).values
             k = act[:, 0].long()[:, None]
-            qs = [q(h, act[:, 1:]).gather(1, k).squeeze(1) for q in agent.nets.qs]
+            qs = [q(h, act[:, 1:]).gather(1, k).squeeze(1) for q in (agent.q1, agent.q2)]
         else:
-            qn = torch.stack([q(hn, un.clamp(-1, 1)) for q in agent.nets.qs_t]).min(0).values
-            qs = [q(h, act) for q in agent.nets.qs]
+            qn = torch.stack([q(hn, un.clamp(-1, 1)) for q in (agent.nets.q1_t, agent.nets.q2_t)]).min(0).values
+            qs = [q(h, act) for q in (agent.q1, agent.q2)]
         y = r + disc * qn
         return float(sum(((q - y) ** 2).mean() for q in qs))
 
@@ -301,17 +301,17 @@ def _critic_loss_by_hand(agent, batch, seed: int) -> float:
 @pytest.mark.parametrize("name", ["hybrid-td3", "td3"])
 def test_both_critics_learn_and_the_target_takes_their_min(name, tmp_path):
     agent = new_agent(name)
-    assert len(agent.nets.qs) == 2 and {"q1", "q2", "q1_t", "q2_t"} <= set(agent.modules())
+    assert {"q1", "q2", "q1_t", "q2_t"} <= set(agent.modules()) and agent.q1 is not agent.q2
     assert sum(p.numel() for p in agent.nets.critic_params) == sum(
-        p.numel() for m in (agent.encoder, *agent.nets.qs) for p in m.parameters())
+        p.numel() for m in (agent.encoder, agent.q1, agent.q2) for p in m.parameters())
     batch = fixed_batch(agent)
     agent.update(batch)  # the targets differ from the online heads after the first actor step
     agent.update(batch)
-    before = [p.detach().clone() for p in agent.nets.qs[1].parameters()]
+    before = [p.detach().clone() for p in agent.q2.parameters()]
     expected = _critic_loss_by_hand(agent, batch, seed=7)
     torch.manual_seed(7)
     assert agent.update(batch)["critic_loss"] == pytest.approx(expected, rel=1e-5)
-    assert any(not torch.equal(b, p) for b, p in zip(before, agent.nets.qs[1].parameters()))  # q2 trained
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.q2.parameters()))  # q2 trained
 
 
 def test_checkpoint_state_round_trips(algo):

@@ -140,8 +140,9 @@ def test_the_ensemble_example_of_one_policy_twice_is_that_policy():
         shielded = _lift_decisions(shield, env, lift=(20, 2), steps=20)
         assert shield.interventions == 2
         for rule in ("mean", "min"):
-            assert _lift_decisions(EnsemblePlanner([run, run], rule), env) == plain
-            assert EnsemblePlanner([run, run], rule).decision == (
+            ens = EnsemblePlanner([run, run], rule)
+            assert _lift_decisions(ens, env) == plain
+            assert ens.decision == (
                 f"the best {rule} over 2 members' greedy values (argmax_k min(Q1_k, Q2_k) at the actor's "
                 "speeds) of each member's proposals")
             ens = EnsemblePlanner([run, run], rule, shield_margin=0.5)

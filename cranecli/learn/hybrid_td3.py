@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .parts import Inputs, TwinCriticNets, finite_or_raise, lowest, sum_losses
+from .parts import Inputs, TwinCriticNets, finite_or_raise
 from .config import TrainConfig
 from .networks import MultiPassQ
 
@@ -95,19 +95,18 @@ class HybridTD3:
         return actions, np.concatenate([q[0], q[1]]), np.repeat([0, 1], 3)
 
     def decision_q(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """The values the greedy policy picks its operation by: the min over the critic heads
-        (min(Q1_k, Q2_k) for the twins), or Q1_k for a policy file without Q2."""
+        """The values the greedy policy picks its operation by: min(Q1_k, Q2_k), or Q1_k for a policy
+        file without Q2."""
         if not self.decides_by_twins:
             return self.q1(h, x)
-        return lowest(q(h, x) for q in self.nets.qs)
+        return torch.min(self.q1(h, x), self.q2(h, x))
 
     @property
     def decision(self) -> str:
         """The greedy rule in words, recorded with every evaluation (summary.json's policy)."""
         if not self.decides_by_twins:
             return "argmax_k Q1_k at the actor's speeds"
-        heads = ", ".join(f"Q{i + 1}_k" for i in range(len(self.nets.qs)))
-        return f"argmax_k min({heads}) at the actor's speeds"
+        return "argmax_k min(Q1_k, Q2_k) at the actor's speeds"
 
     def drop_policy_module(self, name: str) -> None:
         """A policy file without `name` (only Q2 may be missing: files written before 2026-12-18)."""
@@ -136,14 +135,15 @@ class HybridTD3:
             un = self.actor_t(hn)
             noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             xn = self.speed_map((un + noise).clamp(-1, 1))
-            qn = lowest(q(hn, xn) for q in self.nets.qs_t).max(dim=1).values
+            qn = torch.min(self.nets.q1_t(hn, xn), self.nets.q2_t(hn, xn)).max(dim=1).values
             y = r + disc * qn
 
         h = self.encoder(lid, vec)
-        qk = [q(h, x).gather(1, k[:, None]).squeeze(1) for q in self.nets.qs]
-        critic_loss = sum_losses(F.mse_loss(q, y) for q in qk)
+        q1 = self.q1(h, x).gather(1, k[:, None]).squeeze(1)
+        q2 = self.q2(h, x).gather(1, k[:, None]).squeeze(1)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self.nets.critic_step(critic_loss)
-        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(qk[0].mean().item())}
+        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:

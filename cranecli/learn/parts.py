@@ -5,8 +5,6 @@ to bottom."""
 from __future__ import annotations
 
 import copy
-import functools
-import operator
 
 import numpy as np
 import torch
@@ -73,16 +71,6 @@ def finite_or_raise(losses: dict[str, float]) -> dict[str, float]:
     return losses
 
 
-def lowest(values) -> torch.Tensor:
-    """Elementwise min over the critic heads' values (min(Q1, Q2) for the twins)."""
-    return functools.reduce(torch.min, values)
-
-
-def sum_losses(losses) -> torch.Tensor:
-    """The heads' losses added in order (loss_1 + loss_2 for the twins, no 0 + in front)."""
-    return functools.reduce(operator.add, losses)
-
-
 def adam(params, lr: float) -> torch.optim.Optimizer:
     """Adam, fused where this torch build offers it (about 2x faster steps on the CPU, same math)."""
     params = list(params)
@@ -95,7 +83,6 @@ def adam(params, lr: float) -> torch.optim.Optimizer:
 class TwinCriticNets:
     """The networks and optimisers both TD3 agents own: one encoder shared by twin critics (trained by
     the critic loss), an actor head on the encoder's detached features, and target copies of all four.
-    The heads are also a list (`qs`, targets `qs_t`), which the updates' min and loss sum read.
 
     The agents differ only in the critic heads they pass (multi-pass Q_k or one Q value) and in the
     math of their update; construction, optimiser steps, target updates and checkpoint views live here.
@@ -106,19 +93,17 @@ class TwinCriticNets:
         self.cfg = cfg
         self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(env, n.goal_scales))
         h = self.encoder.out_dim
-        self.qs = [make_q(h, n.hidden) for _ in range(2)]
-        self.q1, self.q2 = self.qs[:2]
+        self.q1, self.q2 = make_q(h, n.hidden), make_q(h, n.hidden)
         self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
         init_orthogonal(self.encoder)
-        for q in self.qs:
+        for q in (self.q1, self.q2):
             init_orthogonal(q, last_gain=1.0)
         init_orthogonal(self.actor, last_gain=0.01)  # tanh not saturated at the start
-        for m in (self.encoder, *self.qs, self.actor):
+        for m in (self.encoder, self.q1, self.q2, self.actor):
             m.to(device)
-        self.encoder_t, self.actor_t = (copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.actor))
-        self.qs_t = [copy.deepcopy(q).requires_grad_(False) for q in self.qs]
-        self.q1_t, self.q2_t = self.qs_t[:2]
-        self.critic_params = [*self.encoder.parameters(), *(p for q in self.qs for p in q.parameters())]
+        self.encoder_t, self.q1_t, self.q2_t, self.actor_t = (
+            copy.deepcopy(m).requires_grad_(False) for m in (self.encoder, self.q1, self.q2, self.actor))
+        self.critic_params = [*self.encoder.parameters(), *self.q1.parameters(), *self.q2.parameters()]
         self.critic_opt = adam(self.critic_params, cfg.lr)
         self.actor_opt = adam(self.actor.parameters(), cfg.lr)
 
@@ -135,16 +120,16 @@ class TwinCriticNets:
         self.actor_opt.step()
 
     def update_targets(self) -> None:
-        for t, s in ((self.encoder_t, self.encoder), *zip(self.qs_t, self.qs), (self.actor_t, self.actor)):
+        for t, s in ((self.encoder_t, self.encoder), (self.q1_t, self.q1), (self.q2_t, self.q2),
+                     (self.actor_t, self.actor)):
             soft_update(t, s, self.cfg.polyak)
 
     def critic_heads(self) -> dict[str, nn.Module]:
-        return {f"q{i + 1}": q for i, q in enumerate(self.qs)}
+        return {"q1": self.q1, "q2": self.q2}
 
     def modules(self) -> dict[str, nn.Module]:
-        heads_t = {f"q{i + 1}_t": q for i, q in enumerate(self.qs_t)}
-        return {"encoder": self.encoder, **self.critic_heads(), "actor": self.actor,
-                "encoder_t": self.encoder_t, **heads_t, "actor_t": self.actor_t}
+        return {"encoder": self.encoder, "q1": self.q1, "q2": self.q2, "actor": self.actor,
+                "encoder_t": self.encoder_t, "q1_t": self.q1_t, "q2_t": self.q2_t, "actor_t": self.actor_t}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"critic": self.critic_opt, "actor": self.actor_opt}

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .parts import Inputs, TwinCriticNets, finite_or_raise, lowest, sum_losses
+from .parts import Inputs, TwinCriticNets, finite_or_raise
 from .config import TrainConfig
 from .networks import mlp
 
@@ -110,13 +110,13 @@ class TD3:
             un = self.actor_t(hn)
             noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             xn = (un + noise).clamp(-1, 1)
-            y = r + disc * lowest(q(hn, xn) for q in self.nets.qs_t)
+            y = r + disc * torch.min(self.nets.q1_t(hn, xn), self.nets.q2_t(hn, xn))
 
         h = self.encoder(lid, vec)
-        qs = [q(h, x) for q in self.nets.qs]
-        critic_loss = sum_losses(F.mse_loss(q, y) for q in qs)
+        q1, q2 = self.q1(h, x), self.q2(h, x)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self.nets.critic_step(critic_loss)
-        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(qs[0].mean().item())}
+        out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
