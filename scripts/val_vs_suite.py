@@ -17,17 +17,21 @@ import numpy as np
 import pandas as pd
 from scipy.stats import pearsonr, spearmanr
 
+from cranecli.evaluation.report import load_run_eval
+
 SUITE_SETS = 10
 
 
 def run_row(run: Path) -> dict | None:
-    evals, trials = run / "evals.parquet", sorted((run / "suite").glob("*/*/trials.parquet"))
-    if not evals.is_file() or len(trials) < SUITE_SETS:
+    evals = run / "evals.parquet"
+    if not evals.is_file() or not (run / "suite").is_dir():
+        return None
+    suite = load_run_eval(run, "suite")  # read as crane compare reads it: one evaluation per world set
+    if len(suite.sets) < SUITE_SETS:
         return None
     val = pd.read_parquet(evals)["eval_success"].to_numpy()
-    suite = pd.concat([pd.read_parquet(t, columns=["success"]) for t in trials])["success"].mean()
     return {"run": str(run), "val_last": float(val[-1]), "val_last5": float(val[-5:].mean()),
-            "suite": float(suite)}
+            "suite": float(suite.trials["success"].mean())}
 
 
 def main() -> None:
@@ -38,8 +42,8 @@ def main() -> None:
         raise SystemExit("val_vs_suite: fewer than 3 run folders hold both evals.parquet and a full suite/")
     df = pd.DataFrame(rows)
     print("| run | val last | val mean of last 5 | suite |\n|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['run']} | {r['val_last']:.3f} | {r['val_last5']:.3f} | {r['suite']:.3f} |")
+    for r in df.itertuples():
+        print(f"| {r.run} | {r.val_last:.3f} | {r.val_last5:.3f} | {r.suite:.3f} |")
     print(f"\n{len(df)} runs")
     for col in ("val_last", "val_last5"):
         slope, icept = np.polyfit(df[col], df["suite"], 1)
