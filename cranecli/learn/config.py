@@ -96,6 +96,11 @@ class TrainConfig:
     # default val/ once (6 sites x 10 lifts). For the hybrid reference policy the lift draw leaves a
     # 95% margin of +-0.09 at 60 lifts against +-0.13 at 30; the 60 cost 8.8 s per epoch (README).
     eval_tasks: int = 60
+    # The saved policy as one ensemble of the last N epochs' policies (each epoch end's policy_weights,
+    # kept in members/): the operation and speeds with the best worst greedy value over the members
+    # (cranecli/learn/ensemble.py; hybrid-td3 only). 1: the last epoch's policy alone. The epoch-end
+    # validation scores each epoch's own policy.
+    policy_members: int = 1
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps and more than two critic heads (Maxmin) trained
@@ -251,7 +256,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
-    "torch_threads": Range(1, 1024),
+    "policy_members": Range(1, 64), "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
@@ -385,6 +390,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (_conv_fits(cfg), f"net.kernels and net.strides do not fit the {lidar.rows} x {lidar.columns} "
                           "lidar scan: make them smaller or the scan larger"),
         (cfg.max_steps == cfg.env.max_steps, "max_steps and env.max_steps must be equal"),
+        (cfg.policy_members == 1 or cfg.algo == "hybrid-td3",
+         "policy_members above 1 (the last epochs' policies as one ensemble) is for hybrid-td3: its rule "
+         "reads the twin critics"),
     ]
     for ok, message in checks:
         if not ok:

@@ -177,9 +177,28 @@ def load_policy(run_dir: str | Path, device: str = "cpu",
                 shield_margin: float | None = None) -> LearnedPlanner:
     """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json).
 
-    `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it.
+    `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it. A
+    policy.json that names `members` (a run trained with policy_members > 1) gives their ensemble.
     """
     torch.set_grad_enabled(True)
     agent, meta = load_agent(run_dir, device)
+    if "members" in meta:
+        return _member_ensemble(Path(run_dir), meta, shield_margin)
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield)
+
+
+def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float | None) -> LearnedPlanner:
+    """The ensemble a policy.json names in `members` (TrainConfig.policy_members): folders inside it."""
+    from .ensemble import EnsemblePlanner  # it builds on LearnedPlanner
+
+    members = meta["members"]
+    if not (isinstance(members, list) and len(members) >= 2
+            and all(isinstance(m, str) and Path(m).parts[:1] == ("members",) and ".." not in Path(m).parts
+                    for m in members)):
+        raise PolicyFileError(f"policy at {run_dir} names members {members!r}: expected two or more "
+                              "folders under its members/")
+    try:
+        return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta)
+    except ValueError as e:
+        raise PolicyFileError(f"policy at {run_dir} has members that do not form one ensemble: {e}") from None

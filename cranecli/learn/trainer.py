@@ -13,12 +13,15 @@ The run folder describes itself (rl-baselines3-zoo style):
   policy.safetensors  + policy.json: the last policy, the target networks by default (TrainConfig.policy_weights;
                       reloaded and checked as soon as it is written)
   best/               the policy of the best epoch evaluation
+  members/eNNN/       with policy_members N > 1: the last N epochs' policies, which policy.json names
+                      as its members (one ensemble, cranecli/learn/ensemble.py)
   checkpoints/last/   what --resume needs
 """
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -296,10 +299,31 @@ class Trainer:
             st.best_eval = ev["eval_success"]
             save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev}, self.cfg.policy_weights)
         self._write_metrics()
+        members = self._save_member(epoch)
         # The current policy too, so a run stopped early still has an evaluable last policy.
-        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False},
+        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False, **members},
                     self.cfg.policy_weights)
         self.save_checkpoint()
+
+    def _save_member(self, epoch: int) -> dict[str, Any]:
+        """With policy_members N > 1: this epoch's policy into members/, the members of epochs before
+        the last N removed (the trainer wrote them); policy.json's `members` once there are two."""
+        n = self.cfg.policy_members
+        if n == 1:
+            return {}
+        root = self.run_dir / "members"
+        save_policy(self.agent, root / f"e{epoch:03d}", {"epoch": epoch}, self.cfg.policy_weights)
+        for old in root.iterdir():
+            if re.fullmatch(r"e\d{3,}", old.name) and int(old.name[1:]) <= epoch - n:
+                shutil.rmtree(old)
+        return self._members(epoch)
+
+    def _members(self, epoch: int) -> dict[str, Any]:
+        """policy.json's `members` after `epoch`: the policies of the last policy_members epochs."""
+        n = self.cfg.policy_members
+        kept = [f"members/e{e:03d}" for e in range(max(0, epoch - n + 1), epoch + 1)
+                if (self.run_dir / "members" / f"e{e:03d}" / "policy.json").is_file()]
+        return {"members": kept} if n > 1 and len(kept) >= 2 else {}
 
     # ------------------------------------------------------------------ artifacts
     def write_config(self, command: str) -> None:
@@ -315,8 +339,9 @@ class Trainer:
 
     def _finish(self) -> None:
         """Write the last policy and prove it loads: reload it and compare actions on real inputs."""
+        members = self._members(self.state.epoch - 1)
         save_policy(self.agent, self.run_dir, {"episodes": self.state.episode, "best_eval": self.state.best_eval,
-                                               "final": True}, self.cfg.policy_weights)
+                                               "final": True, **members}, self.cfg.policy_weights)
         reloaded, _ = load_agent(self.run_dir, str(self.device))
         obs, _ = self.env.reset(seed=12345)
         self.history.reset(obs)
@@ -384,7 +409,7 @@ def _json_int(o):
 
 
 # What `crane train` and `crane eval` write into a run folder: --force removes these, and only these.
-RUN_FOLDERS = ("checkpoints", "best", "eval", "eval-shield", "suite", "suite-shield")
+RUN_FOLDERS = ("checkpoints", "best", "members", "eval", "eval-shield", "suite", "suite-shield")
 RUN_FILES = ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json")
 
 
