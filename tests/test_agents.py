@@ -387,10 +387,10 @@ def test_goal_features_at_each_scale_and_the_one_step_speed():
     assert torch.allclose(f[9:12], torch.tensor([0.5, 1.0, -0.45]))  # 3 m of trolley clips at 1 step
     old = goal_features(ach, goal, max_step)  # (25, 5): the layout of runs saved before scale 1
     assert torch.equal(old[0, 0], torch.cat([f[:9], f[12:]]))
-    # the options are off in every profile; the agent's input width follows the config
+    # every profile takes the 1-step scale; the agent's input width follows the config
     for profile in ("smoke", "default", "paper"):
         cfg = profile_config(profile)
-        assert cfg.net.goal_scales == (25.0, 5.0)
-        assert make_agent(cfg).inputs.vec_dim == 6 + 12
-        cfg = apply_overrides(cfg, ["net.goal_scales=[25,5,1]"])
+        assert cfg.net.goal_scales == (25.0, 5.0, 1.0)
         assert make_agent(cfg).inputs.vec_dim == 6 + 15
+        cfg = apply_overrides(cfg, ["net.goal_scales=[25,5]"])
+        assert make_agent(cfg).inputs.vec_dim == 6 + 12

@@ -33,10 +33,10 @@ class NetConfig:
     hidden: int = 256
     history: int = 3  # scans the LSTM sees (current and 2 before)
     vec_skip: bool = True  # newest state/goal features also bypass the LSTM to the heads
-    # Scales (in max steps) of the relative goal features (networks.goal_features). Adding 1 (the
-    # speed that lands the last step) is an option: it cured the priority run's near-goal timeouts
-    # but the near and none runs trained worse with it (README, departures).
-    goal_scales: tuple[float, ...] = (25.0, 5.0)
+    # Scales (in max steps) of the relative goal features (networks.goal_features). The 1 (the speed
+    # that lands the last step) trained worse alone (suite 70.0%) and better with collision penalty 20
+    # (RewardConfig.collision_penalty; docs/experiments.md, commit b300360).
+    goal_scales: tuple[float, ...] = (25.0, 5.0, 1.0)
     # The nearest obstacle per azimuth sector as an extra input, a LayerNorm in the critic and actor
     # heads, and the trunk reading each ray as proximity (1 - range) trained worse and are gone
     # (docs/experiments.md).
@@ -64,7 +64,9 @@ class TrainConfig:
     profile: str = "default"
     seed: int = 0
     device: str = "cpu"
-    epochs: int = 24
+    # 32 against 24 (collision penalty 20, 1-step goal scale): suite 81.6% against 78.4% on three seeds,
+    # every seed higher (docs/experiments.md, commit fcce1ad); 28 min 43 s alone on 2 cores.
+    epochs: int = 32
     episodes_per_epoch: int = 25
     max_steps: int = 150
     batch_size: int = 128

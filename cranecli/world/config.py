@@ -107,7 +107,10 @@ class RewardConfig:
     """
 
     goal_bonus: float = 10.0
-    collision_penalty: float = 10.0
+    # 20 (with the 1-step goal scale, NetConfig.goal_scales) against 10: generalisation suite 80.3%
+    # against 78.3% over five and three seeds, 6.25 switches per solved test trial against 9.37
+    # (docs/experiments.md, commit b300360). Alone, 20 trained worse (72.3%).
+    collision_penalty: float = 20.0
     progress_weight: float = 0.25
     energy_weight: float = 0.01
     time_cost: float = 0.05
