@@ -24,14 +24,14 @@ RULES = ("mean", "min")
 
 class EnsemblePlanner(LearnedPlanner):
     def __init__(self, runs: list[str | Path], rule: str, shield_margin: float | None = None,
-                 meta: dict[str, Any] | None = None):
+                 meta: dict[str, Any] | None = None, device: str = "cpu"):
         """`runs`: the members' policy folders; `meta`: the policy metadata the planner reports (default:
         the first member's, with the member list and the rule added to its config)."""
         if rule not in RULES:
             raise ValueError(f"rule {rule!r} is not one of {', '.join(RULES)}")
         if len(runs) < 2:
             raise ValueError("an ensemble needs at least two policy folders")
-        loaded = [load_agent(r) for r in runs]
+        loaded = [load_agent(r, device) for r in runs]
         agents = [a for a, _ in loaded]
         for run, a in zip(runs, agents):
             if a.action_mode != "hybrid":

@@ -181,14 +181,19 @@ def load_policy(run_dir: str | Path, device: str = "cpu",
     policy.json that names `members` (a run trained with policy_members > 1) gives their ensemble.
     """
     torch.set_grad_enabled(True)
+    run_dir = Path(run_dir)
+    if not (run_dir / "policy.json").exists():
+        raise PolicyFileError(f"no policy at {run_dir}")
+    meta, _ = read_policy_meta(run_dir)
+    if "members" in meta:  # the newest member is the run's own policy file: each member loads once
+        return _member_ensemble(run_dir, meta, shield_margin, device)
     agent, meta = load_agent(run_dir, device)
-    if "members" in meta:
-        return _member_ensemble(Path(run_dir), meta, shield_margin)
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield)
 
 
-def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float | None) -> LearnedPlanner:
+def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float | None,
+                     device: str) -> LearnedPlanner:
     """The ensemble a policy.json names in `members` (TrainConfig.policy_members): folders inside it."""
     from .ensemble import EnsemblePlanner  # it builds on LearnedPlanner
 
@@ -199,6 +204,6 @@ def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float |
         raise PolicyFileError(f"policy at {run_dir} names members {members!r}: expected two or more "
                               "folders under its members/")
     try:
-        return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta)
+        return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta, device=device)
     except ValueError as e:
         raise PolicyFileError(f"policy at {run_dir} has members that do not form one ensemble: {e}") from None
