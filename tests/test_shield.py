@@ -172,7 +172,8 @@ def test_eval_with_the_shield_writes_its_own_folder_and_compares(smoke_policy, t
     summary = json.loads((ev / "summary.json").read_text())
     assert summary["policy"]["name"] == "hybrid-td3+shield" and summary["policy"]["shield_margin"] == 0.5
     # the greedy rule the candidates are scored by, recorded with the evaluation
-    assert summary["policy"]["decision"] == "argmax_k min(Q1_k, Q2_k) at the actor's speeds"
+    assert summary["policy"]["decision"] == ("argmax_k min(Q1_k, Q2_k) at the actor's speeds, the move toward the goal "
+                                             "cut at the goal's coordinate")
     trials = pd.read_parquet(ev / "trials.parquet")
     assert len(trials) == 4 and (trials["shield_interventions"] >= 0).all()
     assert "shield_interventions" not in pd.read_parquet(smoke_policy / "eval" / "trials.parquet")

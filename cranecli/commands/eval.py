@@ -77,6 +77,14 @@ def eval_(
              "the policy's best candidate action that its own scan predicts stays clear. Results go "
              "to runs/NAME/eval-shield (suite-shield with --suite; compare that folder like a run).",
         min=0.0)] = None,
+    landing: Annotated[Optional[bool], typer.Option(
+        "--landing/--no-landing",
+        help="Cut each move of the --policy toward the goal where it reaches the goal's coordinate "
+             "(on), or take the actor's speeds as they are (off). Default: as the policy was trained "
+             "(hybrid-td3 runs of every profile land; td3 and runs trained before the option do not; discrete "
+             "actions are fixed steps). The choice is part of the "
+             "evaluation's identity and recorded in summary.json (policy.decision).",
+        show_default=False)] = None,
     force: Annotated[bool, typer.Option(
         "--force", help="Replace an existing evaluation made from other inputs (another policy, "
                         "world set, trial count, seed or option). The same inputs refresh it without.")
@@ -92,10 +100,12 @@ def eval_(
     if policy:
         if run_name is not None:
             raise CraneError("--run-name is for --planner; a policy's results go to its own run folder")
-        targets = [(p, PolicyFactory(str(p), shield)) for p in policy]
+        targets = [(p, PolicyFactory(str(p), shield, landing)) for p in policy]
     else:
         if shield is not None:
             raise CraneError("--shield is for a learned --policy; the grid planner knows the site")
+        if landing is not None:
+            raise CraneError("--landing / --no-landing are for a learned --policy; a --planner decides its own moves")
         default = Path("runs") / planner.rpartition(":")[2].replace(".", "-")
         targets = [(run_name or default, reference_planner_factory(planner))]
     kind = "eval" if suite is None else "suite"

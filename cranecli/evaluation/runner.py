@@ -75,11 +75,13 @@ SPEED_COLUMNS = ("speed_slew", "speed_trolley", "speed_hoist")
 # --------------------------------------------------------------------------- planners
 
 
-def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None) -> Planner:
+def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None,
+                        landing: bool | None = None) -> Planner:
     """The trained policy of a run, via `cranecli.learn.policy.load_policy`, or a CraneError.
 
     `shield_margin`: put the lidar shield (world/safety.py) in front of it, keeping this many
-    metres beyond the safety distance."""
+    metres beyond the safety distance. `landing`: cut moves toward the goal at its coordinate or not,
+    against the policy's own setting (None: as trained)."""
     run_dir = Path(run_dir)
     try:  # import_module honours sys.modules, so a test (or plugin) may stand in for the learner
         policy_files = importlib.import_module("cranecli.learn.policy")
@@ -96,10 +98,10 @@ def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None)
                          f"(cranecli.learn.policy: {missing_learner}); reinstall crane with "
                          "`pip install -e .`")
     file_error = getattr(policy_files, "PolicyFileError", CraneError)
+    # the plain call passes no options: a stand-in learner need not know the shield or the landing
+    options = {k: v for k, v in (("shield_margin", shield_margin), ("landing", landing)) if v is not None}
     try:
-        if shield_margin is None:  # the plain call: a stand-in learner need not know the shield
-            return policy_files.load_policy(run_dir)
-        return policy_files.load_policy(run_dir, shield_margin=shield_margin)
+        return policy_files.load_policy(run_dir, **options)
     except CraneError:
         raise
     except file_error as e:
@@ -112,9 +114,10 @@ class PolicyFactory:
 
     run_dir: str
     shield_margin: float | None = None
+    landing: bool | None = None
 
     def __call__(self) -> Planner:
-        return load_learned_policy(self.run_dir, self.shield_margin)
+        return load_learned_policy(self.run_dir, self.shield_margin, self.landing)
 
 
 REFERENCE_PLANNERS = ("grid",)

@@ -103,6 +103,13 @@ class TrainConfig:
     # (cranecli/learn/ensemble.py; hybrid-td3 only). 1: the last epoch's policy alone. The epoch-end
     # validation scores each epoch's own policy.
     policy_members: int = 1
+    # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
+    # (world/actions.py land): at decision time only (validation and evaluation; exploration keeps the
+    # actor's speeds). hybrid-td3 only. False where an old config is read; the profiles take True.
+    # Measured on the validation worlds: the default of commit 290894c 76.7% -> 82.8% (p 0.049), switches
+    # per solved lift 10.01 -> 6.99; collision penalty 20 + 1-step goal scale 81.7% -> 85.3%; continuous
+    # TD3 50.0% -> 51.1% with switches 1.19 -> 2.28, so not for it (docs/experiments.md).
+    landing: bool = False
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps and more than two critic heads (Maxmin) trained
@@ -148,6 +155,8 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     if her.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {her.strategy!r}: choose one of {', '.join(HER_STRATEGIES)}")
     cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
+    if overrides.get("landing") is None:
+        cfg = replace(cfg, landing=cfg.algo == "hybrid-td3")
     if cfg.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}: choose one of {', '.join(ALGOS)}")
     return _sync_max_steps(cfg)
@@ -258,7 +267,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
-    "policy_members": Range(1, 64), "torch_threads": Range(1, 1024),
+    "policy_members": Range(1, 64), "landing": ANY, "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
@@ -395,6 +404,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (cfg.policy_members == 1 or cfg.algo == "hybrid-td3",
          "policy_members above 1 (the last epochs' policies as one ensemble) is for hybrid-td3: its rule "
          "reads the twin critics"),
+        (not cfg.landing or cfg.algo == "hybrid-td3",
+         "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
     ]
     for ok, message in checks:
         if not ok:

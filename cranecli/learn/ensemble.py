@@ -24,7 +24,7 @@ RULES = ("mean", "min")
 
 class EnsemblePlanner(LearnedPlanner):
     def __init__(self, runs: list[str | Path], rule: str, shield_margin: float | None = None,
-                 meta: dict[str, Any] | None = None, device: str = "cpu"):
+                 meta: dict[str, Any] | None = None, device: str = "cpu", landing: bool | None = None):
         """`runs`: the members' policy folders; `meta`: the policy metadata the planner reports (default:
         the first member's, with the member list and the rule added to its config)."""
         if rule not in RULES:
@@ -43,7 +43,7 @@ class EnsemblePlanner(LearnedPlanner):
         shield = None if shield_margin is None else LidarShield(agents[0].cfg.env, shield_margin)
         config = {**meta["config"], "ensemble": [str(r) for r in runs], "ensemble_rule": rule,
                   "shield_margin": shield_margin}
-        super().__init__(agents[0], {**meta, "config": config}, shield)
+        super().__init__(agents[0], {**meta, "config": config}, shield, landing)
         self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
         self.decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "

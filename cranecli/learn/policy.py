@@ -17,6 +17,7 @@ from safetensors.torch import load_file, save_file
 from .. import __version__
 from ..artifacts import atomic_path, json_object_or_none, read_json_object, write_json
 from ..world.config import RetiredSetting, without_retired
+from ..world.actions import land
 from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import ALGOS, POLICY_WEIGHTS, TrainConfig, load_config
@@ -130,20 +131,36 @@ class LearnedPlanner:
     that differed from the greedy one.
     """
 
-    def __init__(self, agent, meta: dict[str, Any], shield: LidarShield | None = None):
+    def __init__(self, agent, meta: dict[str, Any], shield: LidarShield | None = None,
+                 landing: bool | None = None):
+        """`landing`: cut each move toward the goal at the goal's coordinate (world/actions.py land);
+        None: as the policy's config says (TrainConfig.landing)."""
         self.agent, self.meta, self.shield = agent, meta, shield
         self.name = agent.name + ("+shield" if shield is not None else "")
         self.action_mode = agent.action_mode
+        self.landing = bool(agent.cfg.landing if landing is None else landing)
         # The greedy rule in words (the shield, where there is one, picks among candidates scored by
         # it); a subclass that decides otherwise says so here.
         self.decision = agent.decision
         self.config = meta["config"]
+        if self.landing != agent.cfg.landing:  # asked for against the training's own: part of the identity
+            self.config = {**self.config, "landing": self.landing}
         env = agent.cfg.env
+        self._env = env
         self._scan_shape = (env.lidar.rows, env.lidar.columns)
         self._max_range = env.lidar.max_range
         self.history = History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
         self._rng = np.random.default_rng(0)  # unused by a deterministic policy; the API wants one
         self.interventions = 0
+
+    @property
+    def decision(self) -> str:
+        """How the planner picks its action, recorded with every evaluation (summary.json's policy)."""
+        return self._decision + (", the move toward the goal cut at the goal's coordinate" if self.landing else "")
+
+    @decision.setter
+    def decision(self, rule: str) -> None:
+        self._decision = rule
 
     def reset(self, env: Any, obs: dict) -> None:
         self.history.reset(obs)
@@ -153,7 +170,9 @@ class LearnedPlanner:
         if self._started:
             self.history.push(obs)
         self._started = True
-        return self.decide(*self.history.window())
+        lidar, state, achieved, goal = self.history.window()
+        action = self.decide(lidar, state, achieved, goal)
+        return land(self.action_mode, action, achieved[-1], goal, self._env) if self.landing else action
 
     def decide(self, lidar, state, achieved, goal) -> Any:
         """The action for this history window: the greedy one, or the shield's pick among the
@@ -173,8 +192,8 @@ class LearnedPlanner:
         return self.agent.candidates(lidar, state, achieved, goal)
 
 
-def load_policy(run_dir: str | Path, device: str = "cpu",
-                shield_margin: float | None = None) -> LearnedPlanner:
+def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float | None = None,
+                landing: bool | None = None) -> LearnedPlanner:
     """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json).
 
     `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it. A
@@ -186,14 +205,14 @@ def load_policy(run_dir: str | Path, device: str = "cpu",
         raise PolicyFileError(f"no policy at {run_dir}")
     meta, _ = read_policy_meta(run_dir)
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
-        return _member_ensemble(run_dir, meta, shield_margin, device)
+        return _member_ensemble(run_dir, meta, shield_margin, device, landing)
     agent, meta = load_agent(run_dir, device)
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
-    return LearnedPlanner(agent, meta, shield)
+    return LearnedPlanner(agent, meta, shield, landing)
 
 
 def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float | None,
-                     device: str) -> LearnedPlanner:
+                     device: str, landing: bool | None) -> LearnedPlanner:
     """The ensemble a policy.json names in `members` (TrainConfig.policy_members): folders inside it."""
     from .ensemble import EnsemblePlanner  # it builds on LearnedPlanner
 
@@ -204,6 +223,7 @@ def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float |
         raise PolicyFileError(f"policy at {run_dir} names members {members!r}: expected two or more "
                               "folders under its members/")
     try:
-        return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta, device=device)
+        return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta, device=device,
+                               landing=landing)
     except ValueError as e:
         raise PolicyFileError(f"policy at {run_dir} has members that do not form one ensemble: {e}") from None

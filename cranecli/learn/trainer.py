@@ -35,6 +35,7 @@ import torch
 
 from .. import __version__
 from ..artifacts import atomic_dir, atomic_path, read_json_object, write_json
+from ..world.actions import land
 from ..world.env import TowerCraneEnv
 from ..world.episode import play
 from ..world.reward import is_success, reward as reward_fn
@@ -85,8 +86,11 @@ class ActingAgent:
         if self.random_actions:
             action, stored = self.agent.random_action(self.rng)
         else:
-            action, stored = self.agent.act(*self.history.window(), explore=self.explore, rng=self.rng,
+            lidar, state, achieved, goal = self.history.window()
+            action, stored = self.agent.act(lidar, state, achieved, goal, explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
+            if not self.explore and self.agent.cfg.landing:  # the greedy decision, as LearnedPlanner makes it
+                action = land(self.agent.action_mode, action, achieved[-1], goal, self.agent.cfg.env)
         self.stored.append(stored)
         return action
 

@@ -11,6 +11,7 @@ Three action modes over one crane:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,3 +72,37 @@ def command(action_mode: str, action: Any, cfg: EnvConfig) -> Command:
         return Command(x * max_step, moving, np.sign(x) * moving, -1)
     unit = DISCRETE_ACTIONS[int(action)]
     return Command(unit * np.asarray(cfg.crane.discrete_step), unit != 0, unit, int(action))
+
+
+def land(action_mode: str, action: Any, joints: np.ndarray, goal: np.ndarray, cfg: EnvConfig) -> Any:
+    """The action with each move toward the goal cut to end at the goal's coordinate of its joint.
+
+    A speed policy that drives at full speed (the learned ones put most of their speeds at +-1) steps
+    past a goal it must meet within RewardConfig.goal_tolerance and back again; cutting the move where
+    it would pass the goal's coordinate lands it instead. Only the length of a move toward the goal
+    changes: its operation and sign stay, moves away from the goal and discrete actions are returned
+    as given. A hybrid move still covers at least speed_floor of its max step (command()), so a cut
+    below the floor ends up to that much past the goal's coordinate; its speed is kept at the floor
+    (never 0, whose sign command() would read as +).
+    """
+    if check_mode(action_mode) == "discrete":
+        return action
+    max_step = np.asarray(cfg.crane.max_step, dtype=np.float64)
+    left = np.asarray(goal, dtype=np.float64) - np.asarray(joints, dtype=np.float64)
+    if action_mode == "hybrid":
+        k, x = int(action[0]), np.array(action[1], dtype=np.float32)
+        least = max(cfg.speed_floor, float(np.finfo(np.float32).tiny))
+        x[k] = _landed(float(x[k]), float(left[k]), float(max_step[k]), least)
+        return (k, x)
+    x = np.array(action, dtype=np.float32)
+    for i in range(3):
+        x[i] = _landed(float(x[i]), float(left[i]), float(max_step[i]), 0.0)
+    return x
+
+
+def _landed(speed: float, left: float, max_step: float, least: float) -> float:
+    """One joint's speed (a fraction of its max step) cut so that the move ends at `left` from here,
+    but not below `least`."""
+    if speed * left > 0 and min(abs(speed), 1.0) * max_step > abs(left):  # command() clips to +-1
+        return math.copysign(min(max(abs(left) / max_step, least), abs(speed)), speed)
+    return speed
