@@ -128,7 +128,8 @@ class LearnedPlanner:
     With a `shield` (world/safety.py, beyond the paper) each decision is the best of the agent's
     candidate actions (`agent.candidates`: its greedy action and a few alternatives, each with a
     score) that the current scan predicts stays clear; `interventions` counts the decisions where
-    that differed from the greedy one.
+    that differed from the greedy one. With `landing` the action decided (the shield's pick too) is
+    then cut at the goal's coordinate: a shorter move the same way as the one the shield judged.
     """
 
     def __init__(self, agent, meta: dict[str, Any], shield: LidarShield | None = None,
