@@ -144,6 +144,43 @@ def test_validation_lands_as_the_planner_does(landing_run, tiny_set):
         env.close()
 
 
+@pytest.mark.parametrize("landing_explore", [False, True])
+def test_exploration_lands_and_stores_the_cut_move_only_with_landing_explore(landing_run, tiny_set, landing_explore):
+    planner = load_policy(landing_run)
+    agent = planner.agent
+    agent.cfg = replace(agent.cfg, landing_explore=landing_explore)
+    history = History(agent.cfg.net.history, planner.history.n_lidar)
+    driver = ActingAgent(agent, history, np.random.default_rng(3), explore=True)
+    twin = ActingAgent(agent, History(agent.cfg.net.history, planner.history.n_lidar),
+                       np.random.default_rng(3), explore=True)
+    twin.agent = type("Plain", (), {"cfg": replace(agent.cfg, landing=False, landing_explore=False),
+                                    "act": agent.act, "action_mode": agent.action_mode})()
+    env = TowerCraneEnv(str(tiny_set / "val"), config=agent.cfg.env, action_mode="hybrid")
+    cut = 0
+    try:
+        obs, _ = env.reset(seed=11)
+        for step in range(40):
+            # a goal a fraction of a step away on every joint, on either side: about half the moves pass it
+            near = np.where(np.arange(3) == step % 3, 0.3, -0.3) * MAX_STEP
+            obs = {**obs, "desired_goal": (obs["achieved_goal"] + near).astype(np.float32)}
+            driver.reset(env, obs)  # the history holds an episode's goal from its reset
+            twin.reset(env, obs)
+            a, raw = driver.act(obs), twin.act(obs)  # the same noise draws: the same raw decision
+            want = land("hybrid", raw, obs["achieved_goal"], obs["desired_goal"], agent.cfg.env) if landing_explore else raw
+            assert a[0] == want[0]
+            np.testing.assert_array_equal(a[1], want[1])
+            np.testing.assert_array_equal(driver.stored[-1], np.array([a[0], *a[1]], dtype=np.float32))
+            cut += int(not np.array_equal(a[1], raw[1]))
+            obs, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    assert cut > 0 if landing_explore else cut == 0
+    with pytest.raises(ValueError, match="landing_explore .* needs landing"):
+        validate(replace(profile_config("smoke"), landing=False, landing_explore=True))
+
+
 def test_eval_records_the_choice_and_refuses_to_replace_it_silently(landing_run, tiny_set, tmp_path):
     run = tmp_path / "copy"
     run.mkdir()

@@ -110,6 +110,9 @@ class TrainConfig:
     # per solved lift 10.01 -> 6.99; collision penalty 20 + 1-step goal scale 81.7% -> 85.3%; continuous
     # TD3 50.0% -> 51.1% with switches 1.19 -> 2.28, so not for it (docs/experiments.md).
     landing: bool = False
+    # Landing also while exploring: the executed (cut) move is what the replay stores, so the critic
+    # learns the values of the moves the greedy policy will make near the goal. Needs `landing`.
+    landing_explore: bool = False
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps and more than two critic heads (Maxmin) trained
@@ -267,7 +270,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
-    "policy_members": Range(1, 64), "landing": ANY, "torch_threads": Range(1, 1024),
+    "policy_members": Range(1, 64), "landing": ANY, "landing_explore": ANY, "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
@@ -406,6 +409,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
          "reads the twin critics"),
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
+        (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),
     ]
     for ok, message in checks:
         if not ok:

@@ -89,8 +89,11 @@ class ActingAgent:
             lidar, state, achieved, goal = self.history.window()
             action, stored = self.agent.act(lidar, state, achieved, goal, explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
-            if not self.explore and self.agent.cfg.landing:  # the greedy decision, as LearnedPlanner makes it
-                action = land(self.agent.action_mode, action, achieved[-1], goal, self.agent.cfg.env)
+            cfg = self.agent.cfg
+            if cfg.landing and (not self.explore or cfg.landing_explore):  # as LearnedPlanner decides
+                action = land(self.agent.action_mode, action, achieved[-1], goal, cfg.env)
+                if self.explore:  # the replay learns the move made
+                    stored = np.array([action[0], *action[1]], dtype=np.float32)
         self.stored.append(stored)
         return action
 
