@@ -2,7 +2,8 @@
 critic value beats it by more than a margin (hysteresis on the operation choice).
 
 A user planner for `crane eval --planner module:factory` (examples/README.md); the policy folder and
-the margin come from the environment, as the factory takes no arguments:
+the margin come from the environment, as the factory takes no arguments (CRANE_HOLD_LANDING=1 or 0
+lands the decided move at the goal's coordinate or not, against the policy's own TrainConfig.landing):
 
     CRANE_HOLD_POLICY=runs/NAME CRANE_HOLD_MARGIN=0.3 PYTHONPATH=. \\
         crane eval --planner examples.hold_planner:planner --worlds data/worlds/val --trials 60 \\
@@ -23,12 +24,13 @@ from cranecli.learn.policy import LearnedPlanner, load_agent
 
 
 class HoldPlanner(LearnedPlanner):
-    def __init__(self, run: str, margin: float):
+    def __init__(self, run: str, margin: float, landing: bool | None = None):
         agent, meta = load_agent(run)
         if agent.action_mode != "hybrid":
             raise ValueError(f"{run} holds a {agent.action_mode} policy; the hold rule is for hybrid ones")
         self.margin = float(margin)
-        super().__init__(agent, {**meta, "config": {**meta["config"], "hold_margin": self.margin, "policy": run}})
+        super().__init__(agent, {**meta, "config": {**meta["config"], "hold_margin": self.margin, "policy": run}},
+                         landing=landing)
         self.name = f"{agent.name}+hold{self.margin:g}"
         self.decision = f"{agent.decision}, the previous operation's value raised by {self.margin:g}"
 
@@ -50,4 +52,5 @@ def planner() -> HoldPlanner:
     run, margin = os.environ.get("CRANE_HOLD_POLICY"), os.environ.get("CRANE_HOLD_MARGIN", "0")
     if not run:
         raise RuntimeError("set CRANE_HOLD_POLICY to a trained hybrid run folder (and CRANE_HOLD_MARGIN)")
-    return HoldPlanner(run, float(margin))
+    landing = os.environ.get("CRANE_HOLD_LANDING")
+    return HoldPlanner(run, float(margin), None if landing is None else landing == "1")

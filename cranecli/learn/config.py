@@ -104,8 +104,8 @@ class TrainConfig:
     # validation scores each epoch's own policy.
     policy_members: int = 1
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
-    # (world/actions.py land): at decision time only (validation and evaluation; exploration keeps the
-    # actor's speeds). hybrid-td3 only. False where an old config is read; the profiles take True.
+    # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
+    # actor's speeds unless landing_explore). hybrid-td3 only. False where an old config is read; the profiles take True.
     # Measured on the validation worlds: the default of commit 290894c 76.7% -> 82.8% (p 0.049), switches
     # per solved lift 10.01 -> 6.99; collision penalty 20 + 1-step goal scale 81.7% -> 85.3%; continuous
     # TD3 50.0% -> 51.1% with switches 1.19 -> 2.28, so not for it (docs/experiments.md).
