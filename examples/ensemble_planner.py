@@ -14,7 +14,9 @@ the members and the rule come from the environment, as the factory takes no argu
 
 It is crane's LearnedPlanner (scan history, Planner protocol) on the first member, with its decision
 replaced; every member must read the same observation (lidar, history, goal features).
-`CRANE_ENSEMBLE_SHIELD=0.5` puts crane's lidar shield (`crane eval --shield`) in front of it.
+`CRANE_ENSEMBLE_SHIELD=0.5` puts crane's lidar shield (`crane eval --shield`) in front of it;
+`CRANE_ENSEMBLE_LANDING=1` (or 0) lands the decided move at the goal's coordinate (`crane eval --landing`)
+or not, against the first member's own TrainConfig.landing.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ def planner() -> EnsemblePlanner:
     runs = [r for r in os.environ.get("CRANE_ENSEMBLE_POLICIES", "").split(",") if r]
     if not runs:
         raise RuntimeError("set CRANE_ENSEMBLE_POLICIES to comma-separated hybrid run folders (and CRANE_ENSEMBLE_RULE)")
-    margin = os.environ.get("CRANE_ENSEMBLE_SHIELD")
-    return EnsemblePlanner(runs, os.environ.get("CRANE_ENSEMBLE_RULE", "mean"), None if margin is None else float(margin))
+    margin, landing = os.environ.get("CRANE_ENSEMBLE_SHIELD"), os.environ.get("CRANE_ENSEMBLE_LANDING")
+    return EnsemblePlanner(runs, os.environ.get("CRANE_ENSEMBLE_RULE", "mean"), None if margin is None else float(margin),
+                           landing=None if landing is None else landing == "1")
 
