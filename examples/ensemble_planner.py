@@ -32,7 +32,15 @@ def planner() -> EnsemblePlanner:
     runs = [r for r in os.environ.get("CRANE_ENSEMBLE_POLICIES", "").split(",") if r]
     if not runs:
         raise RuntimeError("set CRANE_ENSEMBLE_POLICIES to comma-separated hybrid run folders (and CRANE_ENSEMBLE_RULE)")
-    margin, landing = os.environ.get("CRANE_ENSEMBLE_SHIELD"), os.environ.get("CRANE_ENSEMBLE_LANDING")
+    margin = os.environ.get("CRANE_ENSEMBLE_SHIELD")
     return EnsemblePlanner(runs, os.environ.get("CRANE_ENSEMBLE_RULE", "mean"), None if margin is None else float(margin),
-                           landing=None if landing is None else landing == "1")
+                           landing=switch_from_env("CRANE_ENSEMBLE_LANDING"))
+
+
+def switch_from_env(name: str) -> bool | None:
+    """An on/off variable: 1 or 0, or unset (None: the policy's own setting); anything else is refused."""
+    value = os.environ.get(name)
+    if value not in (None, "0", "1"):
+        raise RuntimeError(f"{name} is {value!r}: set it to 1 or 0, or leave it unset")
+    return None if value is None else value == "1"
 

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from cranecli.learn.policy import LearnedPlanner, load_agent
+from examples.ensemble_planner import switch_from_env
 
 
 class HoldPlanner(LearnedPlanner):
@@ -52,5 +53,4 @@ def planner() -> HoldPlanner:
     run, margin = os.environ.get("CRANE_HOLD_POLICY"), os.environ.get("CRANE_HOLD_MARGIN", "0")
     if not run:
         raise RuntimeError("set CRANE_HOLD_POLICY to a trained hybrid run folder (and CRANE_HOLD_MARGIN)")
-    landing = os.environ.get("CRANE_HOLD_LANDING")
-    return HoldPlanner(run, float(margin), None if landing is None else landing == "1")
+    return HoldPlanner(run, float(margin), switch_from_env("CRANE_HOLD_LANDING"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from dataclasses import replace
@@ -153,8 +154,8 @@ def test_exploration_lands_and_stores_the_cut_move_only_with_landing_explore(lan
     driver = ActingAgent(agent, history, np.random.default_rng(3), explore=True)
     twin = ActingAgent(agent, History(agent.cfg.net.history, planner.history.n_lidar),
                        np.random.default_rng(3), explore=True)
-    twin.agent = type("Plain", (), {"cfg": replace(agent.cfg, landing=False, landing_explore=False),
-                                    "act": agent.act, "action_mode": agent.action_mode})()
+    twin.agent = copy.copy(agent)  # the same networks, a config that does not land
+    twin.agent.cfg = replace(agent.cfg, landing=False, landing_explore=False)
     env = TowerCraneEnv(str(tiny_set / "val"), config=agent.cfg.env, action_mode="hybrid")
     cut = 0
     try:

@@ -111,6 +111,18 @@ def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_larg
         env.close()
 
 
+@pytest.mark.parametrize("factory, variable", [("examples.hold_planner", "CRANE_HOLD_LANDING"),
+                                               ("examples.ensemble_planner", "CRANE_ENSEMBLE_LANDING")])
+def test_the_examples_refuse_an_on_off_variable_that_is_neither(monkeypatch, factory, variable):
+    import importlib
+
+    monkeypatch.setenv("CRANE_HOLD_POLICY", "runs/reference/hybrid-td3-s0")
+    monkeypatch.setenv("CRANE_ENSEMBLE_POLICIES", "runs/reference/hybrid-td3-s0,runs/reference/hybrid-td3-s1")
+    monkeypatch.setenv(variable, "yes")
+    with pytest.raises(RuntimeError, match=f"{variable} is 'yes': set it to 1 or 0"):
+        importlib.import_module(factory).planner()
+
+
 def _lift_decisions(planner, env, lift=(20, 0), steps=12):
     obs, _ = env.reset(seed=3, options={"world_id": lift[0], "task_id": lift[1]})
     planner.reset(env, obs)

@@ -138,6 +138,11 @@ class TrainConfig:
     def total_episodes(self) -> int:
         return self.epochs * self.episodes_per_epoch
 
+    def lands(self, explore: bool) -> bool:
+        """Whether a move toward the goal is cut at the goal's coordinate (world/actions.py land):
+        the greedy policy's with `landing`, the exploring one's with `landing_explore` too."""
+        return self.landing and (not explore or self.landing_explore)
+
 
 def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     """The named profile with `overrides` (top-level fields; `her_strategy` sets her.strategy)."""

@@ -150,7 +150,7 @@ class DuelingDQN:
             return self.random_action(rng)
         lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
         k = int(self.q(self.encoder(lid, vec)).argmax(dim=1).item())
-        return k, np.array([k], dtype=np.float32)
+        return k, self.stored_action(k)
 
     @torch.inference_mode()
     def candidates(self, lidar, state, achieved, goal):
@@ -161,7 +161,12 @@ class DuelingDQN:
 
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(N_ACTIONS))
-        return k, np.array([k], dtype=np.float32)
+        return k, self.stored_action(k)
+
+    @staticmethod
+    def stored_action(action) -> np.ndarray:
+        """An env action as the replay holds it: [k]."""
+        return np.array([action], dtype=np.float32)
 
     # ------------------------------------------------------------------ learning
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:

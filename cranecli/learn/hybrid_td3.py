@@ -75,8 +75,8 @@ class HybridTD3:
         k = int((self.q1(h, x) if explore else self.decision_q(h, x)).argmax(dim=1).item())
         if explore and rng.random() < epsilon:
             k = int(rng.integers(3))
-        xs = x[0].cpu().numpy().astype(np.float32)
-        return (k, xs), np.array([k, *xs], dtype=np.float32)
+        action = (k, x[0].cpu().numpy().astype(np.float32))
+        return action, self.stored_action(action)
 
     @torch.inference_mode()
     def candidates(self, lidar, state, achieved, goal):
@@ -117,7 +117,13 @@ class HybridTD3:
     def random_action(self, rng: np.random.Generator):
         k = int(rng.integers(3))
         x = self.speed_map(torch.as_tensor(rng.uniform(-1, 1, 3), dtype=torch.float32)).numpy().astype(np.float32)
-        return (k, x), np.array([k, *x], dtype=np.float32)
+        return (k, x), self.stored_action((k, x))
+
+    @staticmethod
+    def stored_action(action) -> np.ndarray:
+        """An env action as the replay holds it: [k, x_1, x_2, x_3]."""
+        k, x = action
+        return np.array([k, *x], dtype=np.float32)
 
     # ------------------------------------------------------------------ learning
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:

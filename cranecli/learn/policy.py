@@ -71,13 +71,16 @@ def check_run_options(run_dir: str | Path) -> None:
             raise e.at(str(path)) from None
 
 
-def load_agent(directory: str | Path, device: str = "cpu"):
-    """Rebuild the agent of a policy folder (weights of the acting modules loaded strictly)."""
+def load_agent(directory: str | Path, device: str = "cpu",
+               read: tuple[dict[str, Any], TrainConfig] | None = None):
+    """Rebuild the agent of a policy folder (weights of the acting modules loaded strictly).
+
+    `read`: the folder's (meta, config) as read_policy_meta gave them, when the caller has read them."""
     directory = Path(directory)
     meta_path, weights = directory / "policy.json", directory / "policy.safetensors"
     if not meta_path.exists() or not weights.exists():
         raise PolicyFileError(f"no policy at {directory}")
-    meta, cfg = read_policy_meta(directory)
+    meta, cfg = read_policy_meta(directory) if read is None else read
     try:
         tensors = load_file(str(weights), device=device)
     except Exception as e:  # safetensors raises several types for damaged files
@@ -204,10 +207,11 @@ def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float |
     run_dir = Path(run_dir)
     if not (run_dir / "policy.json").exists():
         raise PolicyFileError(f"no policy at {run_dir}")
-    meta, _ = read_policy_meta(run_dir)
+    read = read_policy_meta(run_dir)
+    meta = read[0]
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
         return _member_ensemble(run_dir, meta, shield_margin, device, landing)
-    agent, meta = load_agent(run_dir, device)
+    agent, meta = load_agent(run_dir, device, read)
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield, landing)
 

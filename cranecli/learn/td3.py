@@ -79,7 +79,7 @@ class TD3:
             x = (x + torch.as_tensor(rng.normal(0.0, self.cfg.explore_noise, 3), dtype=torch.float32,
                                      device=self.device)).clamp(-1, 1)
         xs = x.cpu().numpy().astype(np.float32)
-        return xs, xs.copy()
+        return xs, self.stored_action(xs)
 
     @torch.inference_mode()
     def candidates(self, lidar, state, achieved, goal):
@@ -94,7 +94,12 @@ class TD3:
 
     def random_action(self, rng: np.random.Generator):
         x = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
-        return x, x.copy()
+        return x, self.stored_action(x)
+
+    @staticmethod
+    def stored_action(action) -> np.ndarray:
+        """An env action as the replay holds it: the three speeds, a copy."""
+        return np.array(action, dtype=np.float32)
 
     # ------------------------------------------------------------------ learning
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:

@@ -90,10 +90,9 @@ class ActingAgent:
             action, stored = self.agent.act(lidar, state, achieved, goal, explore=self.explore, rng=self.rng,
                                             epsilon=self.epsilon)
             cfg = self.agent.cfg
-            if cfg.landing and (not self.explore or cfg.landing_explore):  # as LearnedPlanner decides
+            if cfg.lands(self.explore):
                 action = land(self.agent.action_mode, action, achieved[-1], goal, cfg.env)
-                if self.explore:  # the replay learns the move made
-                    stored = np.array([action[0], *action[1]], dtype=np.float32)
+                stored = self.agent.stored_action(action)  # the replay learns the move made
         self.stored.append(stored)
         return action
 
