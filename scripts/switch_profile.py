@@ -11,7 +11,9 @@ trials.parquet records: a continuous command clipped at a joint limit is recorde
 speed) and where each happened: within
 --near metres (Cartesian) of the path's last point, which a solved path ends within the goal
 tolerance of, or farther; and how many of them are one-step visits (a moving set held for one step
-only, between two switches). Prints one row per folder and one for all folders together.
+only, between two switches), and how many are returns: a switch back to the moving set held before
+the one it leaves (A B A), which a path that finished each operation before the next would not make.
+Prints one row per folder and one for all folders together.
 """
 
 from __future__ import annotations
@@ -54,7 +56,10 @@ def trial_switches(path: pd.DataFrame, mode: str, threshold: float, near: float)
     xyz = joints_to_cartesian(joints)
     to_end = np.linalg.norm(xyz[at] - xyz[-1], axis=1)  # from the position the new set starts at
     one_step = np.isin(at + 1, at)  # the set entered at `at` changes again right after
-    return {"switches": len(at), "near": int((to_end <= near).sum()), "one_step": int(one_step.sum())}
+    held = moving[np.r_[0, at]]  # the set of each stretch between switches, in order
+    returns = int(np.all(held[2:] == held[:-2], axis=1).sum())
+    return {"switches": len(at), "near": int((to_end <= near).sum()), "one_step": int(one_step.sum()),
+            "returns": returns}
 
 
 def profile(folder: Path, near: float, threshold: float) -> pd.DataFrame:
@@ -76,6 +81,7 @@ def summary(name: str, df: pd.DataFrame, near: float) -> dict[str, object]:
             f"within {near:g} m of the end": round(df["near"].mean(), 2),
             "share near": f"{df['near'].sum() / sw:.0%}" if sw else "-",
             "one-step visits": round(df["one_step"].mean(), 2),
+            "returns (A B A)": round(df["returns"].mean(), 2),
             "agrees with trials.parquet": f"{int(df['agrees'].sum())} / {len(df)}"}
 
 

@@ -34,6 +34,16 @@ def test_hybrid_switches_and_where_they_fall():
     # start at (0.1, 22, 10) 2.2 m, the last trolley start at (0.1, 22, 8) 1 m.
     assert out["near"] == 2
     assert out["one_step"] == 2
+    assert out["returns"] == 1  # trolley, hoist, trolley
+
+
+def test_returns_count_each_switch_back_to_the_set_before():
+    # S T S T H S: returns at the second S and the second T; H then S is not a return (T came before H)
+    ops = [0, 1, 0, 1, 2, 0]
+    out = sp.trial_switches(_path(ops, np.zeros((len(ops) + 1, 3))), "hybrid", 0.05, near=3.0)
+    assert out["switches"] == 5 and out["returns"] == 2
+    out = sp.trial_switches(_path([2, 0, 1, 2], np.zeros((5, 3))), "hybrid", 0.05, near=3.0)
+    assert out["returns"] == 0  # H S T H: every operation once before the last
 
 
 def test_continuous_sets_follow_the_moving_threshold():
