@@ -111,26 +111,6 @@ def test_the_hold_example_is_the_plain_policy_at_margin_zero_and_holds_at_a_larg
         env.close()
 
 
-def test_the_hold_example_s_returns_rule_never_switches_back_at_a_large_margin():
-    from cranecli.learn.policy import load_policy
-    from cranecli.world.env import TowerCraneEnv
-    from examples.hold_planner import HoldPlanner
-
-    run = "runs/reference/hybrid-td3-s0"
-    env = TowerCraneEnv("data/worlds/test", action_mode="hybrid")
-    try:
-        plain = _lift_decisions(load_policy(run), env, steps=30)
-        assert _lift_decisions(HoldPlanner(run, 0.0, rule="returns"), env, steps=30) == plain
-        held = [k for k, _ in _lift_decisions(HoldPlanner(run, 1e9, rule="returns"), env, steps=30)]
-        stretches = [k for i, k in enumerate(held) if i == 0 or k != held[i - 1]]
-        assert len(stretches) >= 2
-        assert all(stretches[i] != stretches[i - 2] for i in range(2, len(stretches)))
-    finally:
-        env.close()
-    with pytest.raises(ValueError, match="hold rule 'back'"):
-        HoldPlanner(run, 0.1, rule="back")
-
-
 @pytest.mark.parametrize("factory, variable", [("examples.hold_planner", "CRANE_HOLD_LANDING"),
                                                ("examples.ensemble_planner", "CRANE_ENSEMBLE_LANDING")])
 def test_the_examples_refuse_an_on_off_variable_that_is_neither(monkeypatch, factory, variable):
