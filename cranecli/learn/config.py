@@ -112,9 +112,9 @@ class TrainConfig:
     landing: bool = False
     # Landing also while exploring: the executed (cut) move is what the replay stores, so the critic
     # learns the values of the moves the greedy policy will make near the goal. Needs `landing`. In no
-    # profile yet: three seeds against the default's three, suite 87.2% against 84.0% (+3.2 [-2.4, +8.6]
-    # over lifts and seeds, signed-rank p 0.0008), test 92.7% against 88.4%, worst seed 84.7% against
-    # 79.7%; the pooled interval still spans 0 (docs/experiments.md, commit 0d0ea82).
+    # profile: four seeds against the default's four, suite 87.9% against 85.3% (+2.6 [-2.2, +7.6] over
+    # lifts and seeds, signed-rank p 0.0032), test 92.2% against 90.0%, worst seed 84.7% against 79.7%;
+    # the pooled interval spans 0 (docs/experiments.md, 2026-12-21).
     landing_explore: bool = False
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
