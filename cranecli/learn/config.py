@@ -112,8 +112,8 @@ class TrainConfig:
     landing: bool = False
     # Landing also while exploring: the executed (cut) move is what the replay stores, so the critic
     # learns the values of the moves the greedy policy will make near the goal. Needs `landing`. In no
-    # profile: four seeds against the default's four, suite 87.9% against 85.3% (+2.6 [-2.2, +7.6] over
-    # lifts and seeds, signed-rank p 0.0032), test 92.2% against 90.0%, worst seed 84.7% against 79.7%;
+    # profile: five seeds against the default's five, suite 87.2% against 84.9% (+2.3 [-2.1, +6.6] over
+    # lifts and seeds, signed-rank p 0.0039), test 92.6% against 89.2%, worst seed 84.3% against 79.7%;
     # the pooled interval spans 0 (docs/experiments.md, 2026-12-21).
     landing_explore: bool = False
     torch_threads: int = 2
