@@ -207,11 +207,10 @@ def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float |
     run_dir = Path(run_dir)
     if not (run_dir / "policy.json").exists():
         raise PolicyFileError(f"no policy at {run_dir}")
-    read = read_policy_meta(run_dir)
-    meta = read[0]
+    meta, cfg = read_policy_meta(run_dir)
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
         return _member_ensemble(run_dir, meta, shield_margin, device, landing)
-    agent, meta = load_agent(run_dir, device, read)
+    agent, meta = load_agent(run_dir, device, (meta, cfg))
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield, landing)
 
