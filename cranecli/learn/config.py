@@ -76,6 +76,9 @@ class TrainConfig:
     lr: float = 1e-3
     gamma: float = 0.98
     n_step: int = 3
+    # The fraction of each minibatch drawn from the transitions whose n-step return ends in a collision
+    # (learn/replay.py); 0 samples uniformly over transitions.
+    collision_share: float = 0.0
     # The paper's 0.995 (profile `paper`); the default's 0.99 moves the targets twice as fast, which
     # learned sooner on the toy task within a CPU budget (README, departures).
     polyak: float = 0.99
@@ -274,7 +277,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "episodes_per_epoch": Range(1, MAX_EPISODES), "max_steps": Range(1, 100_000),
     "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
     "warmup_episodes": Range(0, MAX_EPISODES), "buffer_steps": Range(1, 10**9), "lr": Range(0, 10),
-    "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
+    "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "collision_share": UNIT, "polyak": Range(0, 0.999999),
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
