@@ -13,13 +13,12 @@ from cranecli.world.reward import is_success, reward
 RCFG, CRANE = RewardConfig(), CraneConfig()
 
 
-def make_replay(strategy="future", cap=10_000, n_step=1, history=3, ratio=0.8, seed=0, collision_share=0.0):
+def make_replay(strategy="future", cap=10_000, n_step=1, history=3, ratio=0.8, seed=0):
     return EpisodeReplay(cap, n_lidar=8, state_dim=6, action_dim=4, history=history,
                          her=HERConfig(strategy=strategy, ratio=ratio),
                          gamma=0.9, n_step=n_step,
                          reward_fn=lambda a, g, p, c, cost: reward(a, g, p, c, cost, RCFG, CRANE),
-                         success_fn=lambda a, g: is_success(a, g, RCFG), seed=seed,
-                         collision_share=collision_share)
+                         success_fn=lambda a, g: is_success(a, g, RCFG), seed=seed)
 
 
 def straight_episode(T=20, start=(1.0, 10.0, 0.0), step=(0.0, 1.0, 0.0), goal=(1.0, 40.0, 0.0), tag=0):
@@ -167,44 +166,3 @@ def test_state_round_trip(tmp_path):
     for tag in range(6):
         rb.add(straight_episode(T=20, tag=tag))
     assert_round_trip(rb, make_replay("priority", cap=100), tmp_path)
-
-
-def collided_episode(T=10, tag=1):
-    ep = straight_episode(T=T, tag=tag)
-    ep.collision[-1] = True  # a collision ends the env's episode
-    return ep
-
-
-def test_collision_share_draws_that_fraction_from_the_steps_before_a_collision():
-    rb = make_replay("none", n_step=3, collision_share=0.25)
-    for i in range(20):
-        rb.add(straight_episode(T=30, tag=0))
-    rb.add(collided_episode(T=10, tag=1))
-    b = rb.sample(400)
-    t, tag = frame_of(b["obs_lidar"][:, -1])
-    danger = (tag == 1) & (t >= 7)  # the last n_step steps, each return reaching the collision
-    # 100 of the 400 come from there; the uniform 300 draw 10 of 610 transitions from that episode.
-    early = ((tag == 1) & (t < 7)).sum()
-    assert 100 <= danger.sum() <= 100 + 3 * 5 and early <= 15
-    assert set(t[danger]) == {7, 8, 9}
-    np.testing.assert_allclose(b["discount"][danger], 0.0)
-    at9 = danger & (t == 9)
-    np.testing.assert_allclose(b["reward"][at9], -RCFG.collision_penalty)
-    assert (b["reward"][danger & (t == 7)] < -RCFG.collision_penalty * 0.9 ** 2 + 1).all()
-
-
-def test_collision_share_without_collisions_samples_uniformly():
-    a, b = make_replay("future", n_step=3, collision_share=0.5, seed=3), make_replay("future", n_step=3, seed=3)
-    for rb in (a, b):
-        rb.add(straight_episode(T=12, tag=0))
-        rb.add(straight_episode(T=7, tag=1))
-    sa, sb = a.sample(64), b.sample(64)
-    for key in sb:
-        np.testing.assert_array_equal(sa[key], sb[key])
-
-
-def test_collision_share_keeps_short_collided_episodes_inside():
-    rb = make_replay("near", n_step=5, collision_share=1.0)
-    rb.add(collided_episode(T=2, tag=1))
-    t, tag = frame_of(rb.sample(50)["obs_lidar"][:, -1])
-    assert set(t) == {0, 1} and (tag == 1).all()

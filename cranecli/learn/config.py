@@ -76,9 +76,6 @@ class TrainConfig:
     lr: float = 1e-3
     gamma: float = 0.98
     n_step: int = 3
-    # The fraction of each minibatch drawn from the transitions whose n-step return ends in a collision
-    # (learn/replay.py); 0 samples uniformly over transitions.
-    collision_share: float = 0.0
     # The paper's 0.995 (profile `paper`); the default's 0.99 moves the targets twice as fast, which
     # learned sooner on the toy task within a CPU budget (README, departures).
     polyak: float = 0.99
@@ -121,11 +118,11 @@ class TrainConfig:
     landing_explore: bool = False
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
-    # teacher, each decision held for several steps and more than two critic heads (Maxmin) trained
-    # worse and are gone (docs/experiments.md).
+    # teacher, each decision held for several steps, more than two critic heads (Maxmin) and a share of
+    # each minibatch drawn from the steps before a collision trained worse and are gone (docs/experiments.md).
     RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0,
                                          "teacher": {"enabled": False, "margin": 0.5}, "hold_steps": 1,
-                                         "critics": 2}
+                                         "critics": 2, "collision_share": 0.0}
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -277,7 +274,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "episodes_per_epoch": Range(1, MAX_EPISODES), "max_steps": Range(1, 100_000),
     "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
     "warmup_episodes": Range(0, MAX_EPISODES), "buffer_steps": Range(1, 10**9), "lr": Range(0, 10),
-    "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "collision_share": UNIT, "polyak": Range(0, 0.999999),
+    "gamma": Range(0, 1, lo_open=True), "n_step": Range(1, 1000), "polyak": Range(0, 0.999999),
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),

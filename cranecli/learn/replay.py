@@ -15,12 +15,6 @@ and recomputes the goal-dependent part with one batched `compute_reward`. Strate
             `switch_epoch` epochs, then 0.3.
 Timeouts are not terminal: a return that reaches the end of an episode without a collision or a
 success bootstraps from the last observation.
-
-Collision share: a fraction `collision_share` of each minibatch is drawn from the last `n_step`
-transitions of the episodes that end in a collision (the transitions whose n-step return holds the
-collision penalty), the rest uniformly over all transitions as before. Such transitions are 1.6-2.4%
-of a default run's replay at its end (five seeds of commit 0a224d8); a non-uniform draw over transitions changes how the critic's regression
-weighs states, not the targets (each sampled transition is still a draw of the dynamics).
 """
 
 from __future__ import annotations
@@ -62,9 +56,8 @@ class EpisodeReplay:
 
     def __init__(self, capacity_steps: int, n_lidar: int, state_dim: int, action_dim: int,
                  history: int, her: HERConfig, gamma: float, n_step: int,
-                 reward_fn: RewardFn, success_fn: SuccessFn, seed: int = 0, collision_share: float = 0.0):
+                 reward_fn: RewardFn, success_fn: SuccessFn, seed: int = 0):
         self.cap = int(capacity_steps)
-        self.collision_share = float(collision_share)
         self.history, self.her, self.gamma, self.n_step = history, her, gamma, n_step
         self.reward_fn, self.success_fn = reward_fn, success_fn
         self.lidar = np.zeros((self.cap, n_lidar), dtype=np.uint8)
@@ -159,7 +152,10 @@ class EpisodeReplay:
         if self.n_transitions == 0:
             raise ValueError("replay is empty")
         rng = self.rng
-        e, t = self._pick(batch)
+        cum = np.cumsum(self.ep_len)
+        pick = rng.integers(0, cum[-1], size=batch)
+        e = np.searchsorted(cum, pick, side="right")
+        t = pick - (cum[e] - self.ep_len[e])  # step within its episode, uniform over transitions
         T, start = self.ep_len[e], self.ep_start[e]
         goal = self.ep_goal[e].copy()
         relabel = np.zeros(batch, dtype=bool)
@@ -199,24 +195,6 @@ class EpisodeReplay:
             "discount": discount.astype(np.float32),
             "relabelled": relabel,
         }
-
-    def _pick(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
-        """Episode index and step of each sampled transition: uniform over transitions, but for the
-        collision share, drawn from the last n_step steps of the episodes that end in a collision."""
-        rng = self.rng
-        last = (self.ep_start + self.ep_len - 1) % self.cap
-        collided = np.flatnonzero(self.collision[last]) if self.collision_share > 0 else np.zeros(0, np.int64)
-        k = int(round(self.collision_share * batch)) if collided.size else 0
-        cum = np.cumsum(self.ep_len)
-        pick = rng.integers(0, cum[-1], size=batch - k)
-        e = np.searchsorted(cum, pick, side="right")
-        t = pick - (cum[e] - self.ep_len[e])  # step within its episode, uniform over transitions
-        if k:
-            e_c = collided[rng.integers(0, collided.size, size=k)]
-            T_c = self.ep_len[e_c]
-            t_c = T_c - 1 - rng.integers(0, np.minimum(self.n_step, T_c))
-            e, t = np.concatenate([e, e_c]), np.concatenate([t, t_c])
-        return e, t
 
     def _window(self, start: np.ndarray, frame: np.ndarray, prefix: str) -> dict[str, np.ndarray]:
         """History of `history` frames ending at `frame`, padded by repeating the episode's first frame."""

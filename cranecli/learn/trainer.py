@@ -166,7 +166,7 @@ class Trainer:
             cfg.buffer_steps, n_lid, cfg.env.state_dim, self.agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
             cfg.n_step,
             reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
-            success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1, collision_share=cfg.collision_share)
+            success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)
         self.state = TrainState()
         self.extra_meta = extra_meta or {}
         self.on_episode = on_episode
