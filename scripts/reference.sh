@@ -7,14 +7,21 @@
 # (scripts/readme_results.py).
 #
 # Resumable: every `crane train` resumes from its last checkpoint, and an evaluation whose summary
-# exists is not run again; kill it and start it again at will. Two runs at a time (`--threads 1`),
+# exists is not run again; kill it and start it again at will. Across machines: each finished training
+# (and, once evaluated, its evaluations) is staged in $STAGE (runs/reference-next/NAME-sS, the same small
+# artifacts as the reference; commit it), and a run missing from WORK whose stage folder holds a policy is
+# copied from there instead of trained again (a stage entry may be a link to a committed run folder of
+# the same command). Two runs at a time (`--threads 1`),
 # each about 35-50 min of one core of a 2-core machine for the learned methods.
 #   WORK=runs/work/ref bash scripts/reference.sh      # where runs are trained (default below)
 #   METHODS="hybrid-td3 td3" bash scripts/reference.sh  # a subset
+#   STAGE_ONLY=1 METHODS=td3 SEEDS=0,1 bash scripts/reference.sh  # train, evaluate and stage only: no
+#                                                     # runs/reference, reports or README written
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 WORK=${WORK:-runs/work/ref}
+STAGE=${STAGE:-runs/reference-next}
 WORLDS=${WORLDS:-$WORK/worlds}
 SEEDS=${SEEDS:-0,1,2}
 METHODS=${METHODS:-hybrid-td3 td3 dueling-dqn hybrid-td3-her-near hybrid-td3-her-none}
@@ -33,32 +40,6 @@ args_of() {  # the training options of each method: the default HER (the paper's
     *) echo "unknown method $1" >&2; exit 1 ;;
   esac
 }
-seeds=${SEEDS//,/ }
-for name in $METHODS; do
-  # shellcheck disable=SC2046
-  crane train --seeds "$SEEDS" --parallel 2 --resume --run "$WORK/$name" --worlds "$WORLDS/train" \
-    --threads 1 $(args_of "$name")
-done
-
-evaluate() {  # run folder, eval folder name, crane eval options...
-  local run=$1 folder=$2; shift 2
-  [ -f "$run/$folder/summary.json" ] || [ -f "$run/$folder/seed-1/test/summary.json" ] ||
-    crane eval --policy "$run" --workers 2 "$@"
-}
-[ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
-[ -d "$WORK/grid/suite" ] || crane eval --planner grid --run-name "$WORK/grid" --suite data/suite
-for name in $METHODS; do
-  for s in $seeds; do
-    run="$WORK/$name-s$s"
-    evaluate "$run" eval --trials 600
-    evaluate "$run" suite --suite data/suite
-    if [ "${name#hybrid-td3-her-}" = "$name" ]; then  # beyond the paper: the lidar shield, compared methods only
-      evaluate "$run" eval-shield --trials 600 --shield 0.5
-      evaluate "$run" suite-shield --suite data/suite --shield 0.5
-    fi
-  done
-done
-
 # The small artifacts; the HER ablations keep no policy (only their evaluations): a lean repository.
 copy_run() {  # source run folder, destination
   local src=$1 dst=$2
@@ -77,6 +58,61 @@ copy_run() {  # source run folder, destination
     [ -f "$src/$ev/seed-1/test/paths.parquet" ] && cp "$src/$ev/seed-1/test/paths.parquet" "$dst/$ev/seed-1/test/"
   done
 }
+finished_copy() {  # a run folder copied from the stage: a policy and no checkpoints
+  [ -f "$1/policy.safetensors" ] && [ ! -d "$1/checkpoints" ]
+}
+to_train() {  # the seeds of method $1 that still need `crane train`, comma-separated; fetches staged runs
+  local out=() s run
+  for s in $seeds; do
+    run="$WORK/$1-s$s"
+    if [ ! -e "$run" ] && [ -f "$STAGE/$1-s$s/policy.safetensors" ]; then
+      mkdir -p "$WORK"; cp -rL "$STAGE/$1-s$s" "$run"; echo "$run: copied from $STAGE" >&2
+    fi
+    finished_copy "$run" || out+=("$s")
+  done
+  (IFS=,; echo "${out[*]}")
+}
+stage() {  # a finished run of WORK into the stage, unless its entry there is a link (the linked folder holds it)
+  local name=$1 s=$2
+  [ -L "$STAGE/$name-s$s" ] || copy_run "$WORK/$name-s$s" "$STAGE/$name-s$s"
+}
+seeds=${SEEDS//,/ }
+for name in $METHODS; do
+  todo=$(to_train "$name")
+  if [ -n "$todo" ]; then
+    # shellcheck disable=SC2046
+    crane train --seeds "$todo" --parallel 2 --resume --run "$WORK/$name" --worlds "$WORLDS/train" \
+      --threads 1 $(args_of "$name")
+  fi
+  for s in $seeds; do stage "$name" "$s"; done
+done
+
+evaluate() {  # run folder, eval folder name, crane eval options...
+  local run=$1 folder=$2; shift 2
+  [ -f "$run/$folder/summary.json" ] || [ -f "$run/$folder/seed-1/test/summary.json" ] ||
+    crane eval --policy "$run" --workers 2 "$@"
+}
+if [ ! -e "$WORK/grid" ] && [ -f "$STAGE/grid/eval/summary.json" ]; then cp -rL "$STAGE/grid" "$WORK/grid"; fi
+[ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
+[ -d "$WORK/grid/suite" ] || crane eval --planner grid --run-name "$WORK/grid" --suite data/suite
+[ -L "$STAGE/grid" ] || copy_run "$WORK/grid" "$STAGE/grid"
+for name in $METHODS; do
+  for s in $seeds; do
+    run="$WORK/$name-s$s"
+    evaluate "$run" eval --trials 600
+    evaluate "$run" suite --suite data/suite
+    if [ "${name#hybrid-td3-her-}" = "$name" ]; then  # beyond the paper: the lidar shield, compared methods only
+      evaluate "$run" eval-shield --trials 600 --shield 0.5
+      evaluate "$run" suite-shield --suite data/suite --shield 0.5
+    fi
+    stage "$name" "$s"
+  done
+done
+
+if [ -n "${STAGE_ONLY:-}" ]; then
+  echo "staged in $STAGE (commit it); runs/reference, the reports and the README are written by a run without STAGE_ONLY"
+  exit 0
+fi
 mkdir -p runs/reference
 # The single-seed references of the trainer before 2026-12-18 (git history keeps them).
 for old in hybrid-td3 hybrid-td3-priority td3 dueling-dqn hybrid-td3-her-none; do rm -rf "runs/reference/$old"; done
