@@ -10,8 +10,7 @@
 # exists is not run again; kill it and start it again at will. Across machines: each finished training
 # (and, once evaluated, its evaluations) is staged in $STAGE (runs/reference-next/NAME-sS, the same small
 # artifacts as the reference; commit it), and a run missing from WORK whose stage folder holds a policy is
-# copied from there instead of trained again (a stage entry may be a link to a committed run folder of
-# the same command). Two runs at a time (`--threads 1`),
+# copied from there instead of trained again. Two runs at a time (`--threads 1`),
 # each about 35-50 min of one core of a 2-core machine for the learned methods.
 #   WORK=runs/work/ref bash scripts/reference.sh      # where runs are trained (default below)
 #   METHODS="hybrid-td3 td3" bash scripts/reference.sh  # a subset
@@ -66,15 +65,14 @@ to_train() {  # the seeds of method $1 that still need `crane train`, comma-sepa
   for s in $seeds; do
     run="$WORK/$1-s$s"
     if [ ! -e "$run" ] && [ -f "$STAGE/$1-s$s/policy.safetensors" ]; then
-      mkdir -p "$WORK"; cp -rL "$STAGE/$1-s$s" "$run"; echo "$run: copied from $STAGE" >&2
+      mkdir -p "$WORK"; cp -r "$STAGE/$1-s$s" "$run"; echo "$run: copied from $STAGE" >&2
     fi
     finished_copy "$run" || out+=("$s")
   done
   (IFS=,; echo "${out[*]}")
 }
-stage() {  # a finished run of WORK into the stage, unless its entry there is a link (the linked folder holds it)
-  local name=$1 s=$2
-  [ -L "$STAGE/$name-s$s" ] || copy_run "$WORK/$name-s$s" "$STAGE/$name-s$s"
+stage() {  # a finished run of WORK into the stage (git stores a file equal to a committed one once)
+  copy_run "$WORK/$1-s$2" "$STAGE/$1-s$2"
 }
 seeds=${SEEDS//,/ }
 for name in $METHODS; do
@@ -92,10 +90,10 @@ evaluate() {  # run folder, eval folder name, crane eval options...
   [ -f "$run/$folder/summary.json" ] || [ -f "$run/$folder/seed-1/test/summary.json" ] ||
     crane eval --policy "$run" --workers 2 "$@"
 }
-if [ ! -e "$WORK/grid" ] && [ -f "$STAGE/grid/eval/summary.json" ]; then cp -rL "$STAGE/grid" "$WORK/grid"; fi
+if [ ! -e "$WORK/grid" ] && [ -f "$STAGE/grid/eval/summary.json" ]; then cp -r "$STAGE/grid" "$WORK/grid"; fi
 [ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
 [ -d "$WORK/grid/suite" ] || crane eval --planner grid --run-name "$WORK/grid" --suite data/suite
-[ -L "$STAGE/grid" ] || copy_run "$WORK/grid" "$STAGE/grid"
+copy_run "$WORK/grid" "$STAGE/grid"
 for name in $METHODS; do
   for s in $seeds; do
     run="$WORK/$name-s$s"
