@@ -10,7 +10,9 @@
 # exists is not run again; kill it and start it again at will. Across machines: each finished training
 # (and, once evaluated, its evaluations) is staged in $STAGE (runs/reference-next/NAME-sS, the same small
 # artifacts as the reference; commit it), and a run missing from WORK whose stage folder holds a policy is
-# copied from there instead of trained again. Two runs at a time (`--threads 1`),
+# copied from there instead of trained again. The stage holds one generation: a change to the default
+# profile or the trainer empties it (git rm -r runs/reference-next), since a staged run is not checked
+# against the code that copies it. Two runs at a time (`--threads 1`),
 # each about 35-50 min of one core of a 2-core machine for the learned methods.
 #   WORK=runs/work/ref bash scripts/reference.sh      # where runs are trained (default below)
 #   METHODS="hybrid-td3 td3" bash scripts/reference.sh  # a subset
