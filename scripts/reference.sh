@@ -62,19 +62,21 @@ copy_run() {  # source run folder, destination
 finished_copy() {  # a run folder copied from the stage: a policy and no checkpoints
   [ -f "$1/policy.safetensors" ] && [ ! -d "$1/checkpoints" ]
 }
+fetch() {  # folder name under WORK, file that marks a finished stage entry: copies the entry if WORK lacks it
+  if [ ! -e "$WORK/$1" ] && [ -f "$STAGE/$1/$2" ]; then
+    mkdir -p "$WORK"; cp -r "$STAGE/$1" "$WORK/$1"; echo "$WORK/$1: copied from $STAGE" >&2
+  fi
+}
 to_train() {  # the seeds of method $1 that still need `crane train`, comma-separated; fetches staged runs
-  local out=() s run
+  local out=() s
   for s in $seeds; do
-    run="$WORK/$1-s$s"
-    if [ ! -e "$run" ] && [ -f "$STAGE/$1-s$s/policy.safetensors" ]; then
-      mkdir -p "$WORK"; cp -r "$STAGE/$1-s$s" "$run"; echo "$run: copied from $STAGE" >&2
-    fi
-    finished_copy "$run" || out+=("$s")
+    fetch "$1-s$s" policy.safetensors
+    finished_copy "$WORK/$1-s$s" || out+=("$s")
   done
   (IFS=,; echo "${out[*]}")
 }
-stage() {  # a finished run of WORK into the stage (git stores a file equal to a committed one once)
-  copy_run "$WORK/$1-s$2" "$STAGE/$1-s$2"
+stage() {  # a finished folder of WORK into the stage (git stores a file equal to a committed one once)
+  copy_run "$WORK/$1" "$STAGE/$1"
 }
 seeds=${SEEDS//,/ }
 for name in $METHODS; do
@@ -84,7 +86,7 @@ for name in $METHODS; do
     crane train --seeds "$todo" --parallel 2 --resume --run "$WORK/$name" --worlds "$WORLDS/train" \
       --threads 1 $(args_of "$name")
   fi
-  for s in $seeds; do stage "$name" "$s"; done
+  for s in $seeds; do stage "$name-s$s"; done
 done
 
 evaluate() {  # run folder, eval folder name, crane eval options...
@@ -92,10 +94,10 @@ evaluate() {  # run folder, eval folder name, crane eval options...
   [ -f "$run/$folder/summary.json" ] || [ -f "$run/$folder/seed-1/test/summary.json" ] ||
     crane eval --policy "$run" --workers 2 "$@"
 }
-if [ ! -e "$WORK/grid" ] && [ -f "$STAGE/grid/eval/summary.json" ]; then cp -r "$STAGE/grid" "$WORK/grid"; fi
+fetch grid eval/summary.json
 [ -f "$WORK/grid/eval/summary.json" ] || crane eval --planner grid --run-name "$WORK/grid" --trials 600
 [ -d "$WORK/grid/suite" ] || crane eval --planner grid --run-name "$WORK/grid" --suite data/suite
-copy_run "$WORK/grid" "$STAGE/grid"
+stage grid
 for name in $METHODS; do
   for s in $seeds; do
     run="$WORK/$name-s$s"
@@ -105,7 +107,7 @@ for name in $METHODS; do
       evaluate "$run" eval-shield --trials 600 --shield 0.5
       evaluate "$run" suite-shield --suite data/suite --shield 0.5
     fi
-    stage "$name" "$s"
+    stage "$name-s$s"
   done
 done
 
