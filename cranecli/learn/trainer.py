@@ -373,11 +373,15 @@ class Trainer:
         obs, _ = self.env.reset(seed=12345)
         self.history.reset(obs)
         win = self.history.window()
-        a1, _ = self._sync_policy_agent().act(*win, explore=False, rng=self.rng)
+        trained = self._sync_policy_agent()
+        a1, _ = trained.act(*win, explore=False, rng=self.rng)
         a2, _ = reloaded.act(*win, explore=False, rng=self.rng)
         if not np.allclose(np.hstack([np.ravel(x) for x in _flat(a1)]),
                            np.hstack([np.ravel(x) for x in _flat(a2)]), atol=1e-5):
             raise RuntimeError("the saved policy does not reproduce the trained agent's actions")
+        if self.cfg.hold_max > 1 and (trained.hold_steps(*win, a1, explore=False, rng=self.rng)
+                                      != reloaded.hold_steps(*win, a1, explore=False, rng=self.rng)):
+            raise RuntimeError("the saved policy does not reproduce the trained agent's holds")
 
     # ------------------------------------------------------------------ checkpoint / resume
     def save_checkpoint(self) -> Path:
