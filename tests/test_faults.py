@@ -394,6 +394,8 @@ READ_CASES = [
     Case("set-retired-hold", SET_ARGS + ["hold_steps=3"], "hold_steps"),
     Case("set-retired-critics", SET_ARGS + ["critics=4"], "critics"),
     Case("set-retired-collision-share", SET_ARGS + ["collision_share=0.2"], "collision_share"),
+    Case("set-zero-hold", SET_ARGS + ["hold_max=0"], "hold_max"),
+    Case("set-hold-with-members", SET_ARGS + ["hold_max=4", "--set", "policy_members=2"], "hold_max"),
     # policy.json, state.json, config.json
     Case("policy-unknown-algo", EV0 + ["{ws}/w/test"], "algo",
          setup=_policy_json(lambda d: d.__setitem__("algo", "ppo"))),

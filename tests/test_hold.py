@@ -4,7 +4,6 @@ place in training, acting, the policy file and resume, and the settings it refus
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cranecli.learn.agents import make_agent
 from cranecli.learn.config import HERConfig, profile_config, validate
+from cranecli.learn.history import History
 from cranecli.learn.hold import Hold, same_action
 from cranecli.learn.policy import load_agent, load_policy
 from cranecli.learn.replay import Episode, EpisodeReplay
@@ -149,7 +150,6 @@ def test_acting_repeats_each_decision_for_the_chosen_steps(hold_run, tiny_set):
     agent, _ = load_agent(hold_run)
     agent.cfg = replace(agent.cfg, landing=False)  # no cut at the goal: every hold runs its length
     env = TowerCraneEnv(StoredTasks.of_set(tiny_set / "val"), action_mode="hybrid", config=agent.cfg.env)
-    from cranecli.learn.history import History
     history = History(agent.cfg.net.history, agent.cfg.env.lidar.rows * agent.cfg.env.lidar.columns)
     res = run_episode(env, _forced_hold(agent, 3), history, np.random.default_rng(0), seed=4, explore=False)
     acts = res.episode.action
@@ -188,8 +188,6 @@ def test_the_planner_holds_as_training_does_and_a_shield_breaks_a_hold(hold_run,
 
 def test_the_driver_decides_every_step_without_holds(tiny_set):
     cfg = profile_config("smoke")
-    from cranecli.learn.agents import make_agent
-    from cranecli.learn.history import History
     agent = make_agent(cfg)
     env = TowerCraneEnv(StoredTasks.of_set(tiny_set / "val"), action_mode="hybrid", config=cfg.env)
     history = History(cfg.net.history, cfg.env.lidar.rows * cfg.env.lidar.columns)
@@ -224,8 +222,6 @@ def test_a_resumed_hold_run_ends_with_the_same_weights(tiny_set, tmp_path):
 def test_the_hold_critic_fits_its_targets(tiny_set):
     """Updates on one batch of real episodes bring the hold critic's loss down (the other networks
     step too, so its targets move a little)."""
-    from cranecli.learn.agents import make_agent
-    from cranecli.learn.history import History
     cfg = replace(profile_config("smoke"), hold_max=4)
     agent = make_agent(cfg)
     env = TowerCraneEnv(StoredTasks.of_set(tiny_set / "train"), action_mode="hybrid", config=cfg.env)
@@ -257,8 +253,7 @@ def test_hold_settings_it_cannot_honour_are_refused(changes, words):
         validate(cfg)
 
 
-def test_a_plain_run_has_no_hold_critic(tmp_path: Path):
-    from cranecli.learn.agents import make_agent
+def test_a_plain_run_has_no_hold_critic():
     agent = make_agent(profile_config("smoke"))
     assert agent.hold_q is None and "hold_q" not in agent.modules()
     assert agent.hold_steps(None, None, None, None, (0, np.ones(3)), explore=True, rng=np.random.default_rng(0)) == 1
