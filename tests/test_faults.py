@@ -394,8 +394,7 @@ READ_CASES = [
     Case("set-retired-hold", SET_ARGS + ["hold_steps=3"], "hold_steps"),
     Case("set-retired-critics", SET_ARGS + ["critics=4"], "critics"),
     Case("set-retired-collision-share", SET_ARGS + ["collision_share=0.2"], "collision_share"),
-    Case("set-zero-hold", SET_ARGS + ["hold_max=0"], "hold_max"),
-    Case("set-hold-with-members", SET_ARGS + ["hold_max=4", "--set", "policy_members=2"], "hold_max"),
+    Case("set-retired-learned-hold", SET_ARGS + ["hold_max=6"], "hold_max"),
     # policy.json, state.json, config.json
     Case("policy-unknown-algo", EV0 + ["{ws}/w/test"], "algo",
          setup=_policy_json(lambda d: d.__setitem__("algo", "ppo"))),
@@ -442,7 +441,7 @@ def test_every_read_verifies_what_it_reads(ws, case):
 
 
 RETIRED_OFF = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0, "hold_steps": 1, "critics": 2,
-               "collision_share": 0.0,
+               "collision_share": 0.0, "hold_max": 1,
                "her": {"redraw_reached": False},
                "net": {"lidar_sectors": 0, "layer_norm": False, "lidar_proximity": False},
                "env": {"reward": {"proximity_penalty": 0.0, "proximity_distance": 2.0}, "lidar": {"frame": "world"}}}

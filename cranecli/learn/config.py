@@ -116,18 +116,14 @@ class TrainConfig:
     # lifts and seeds, signed-rank p 0.0039), test 92.6% against 89.2%, worst seed 84.3% against 79.7%;
     # the pooled interval spans 0 (docs/experiments.md, 2026-12-21).
     landing_explore: bool = False
-    # Learned holds (TempoRL; hybrid-td3 only): a hold critic picks for how many steps, 1..hold_max, each
-    # decided action is repeated before the next decision (cranecli/learn/hybrid_td3.py). 1: decide
-    # every step. Aimed at the switches per solved lift, which the fixed holds of the retired
-    # hold_steps cut only by losing success.
-    hold_max: int = 1
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
-    # teacher, each decision held for several steps, more than two critic heads (Maxmin) and a share of
-    # each minibatch drawn from the steps before a collision trained worse and are gone (docs/experiments.md).
+    # teacher, each decision held for several steps (fixed, and learned by a hold critic), more than two
+    # critic heads (Maxmin) and a share of each minibatch drawn from the steps before a collision trained
+    # worse and are gone (docs/experiments.md).
     RETIRED: ClassVar[dict[str, Any]] = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0,
                                          "teacher": {"enabled": False, "margin": 0.5}, "hold_steps": 1,
-                                         "critics": 2, "collision_share": 0.0}
+                                         "critics": 2, "collision_share": 0.0, "hold_max": 1}
     net: NetConfig = field(default_factory=NetConfig)
     her: HERConfig = field(default_factory=HERConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -283,8 +279,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
-    "policy_members": Range(1, 64), "landing": ANY, "landing_explore": ANY, "hold_max": Range(1, 64),
-    "torch_threads": Range(1, 1024),
+    "policy_members": Range(1, 64), "landing": ANY, "landing_explore": ANY, "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
@@ -424,10 +419,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
         (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),
-        (cfg.hold_max == 1 or cfg.algo == "hybrid-td3",
-         "hold_max above 1 (learned holds) is for hybrid-td3: its hold critic reads the decided operation"),
-        (cfg.hold_max == 1 or cfg.policy_members == 1,
-         "hold_max above 1 (learned holds) and policy_members above 1 (an ensemble) do not go together"),
     ]
     for ok, message in checks:
         if not ok:

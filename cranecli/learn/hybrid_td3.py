@@ -25,28 +25,18 @@ made differentiable, so no deterministic action can stall on a near-zero speed.
 Exploration: Gaussian noise (0.1) on u, epsilon-greedy over k (epsilon schedule in TrainConfig).
 Critic target: r^(n) + gamma^n max_k min(Q1'_k, Q2'_k)(s', x'), with target policy smoothing on u'.
 Stored action: [k, x_0, x_1, x_2] (the executed speeds after the map).
-
-Holding (TrainConfig.hold_max J > 1, TempoRL, Biedenkapp et al., ICML 2021): a hold critic
-Q(s, (k, x_k), j) on the encoder's detached features says for how many steps j <= J the decided
-action is repeated before the next decision (argmax_j; uniform with probability epsilon while
-exploring). Its target is the j-step return plus the value after it, gamma^j max_k min(Q1'_k,
-Q2'_k)(s_{t+j}, x'), over the holds that the replay's episodes contain (replay.hold_runs): every
-decision still learns the base critic's n-step target, so holding changes what is executed, not how
-the operation values are learned.
 """
 
 from __future__ import annotations
-
-import copy
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .parts import Inputs, TwinCriticNets, adam, finite_or_raise, soft_update
+from .parts import Inputs, TwinCriticNets, finite_or_raise
 from .config import TrainConfig
-from .networks import HoldQ, MultiPassQ, init_orthogonal
+from .networks import MultiPassQ
 
 
 class HybridTD3:
@@ -66,13 +56,6 @@ class HybridTD3:
         self.encoder_t, self.q1_t, self.q2_t, self.actor_t = nets.encoder_t, nets.q1_t, nets.q2_t, nets.actor_t
         self.decides_by_twins = True
         self.updates = 0
-        self.hold_q = self.hold_q_t = None
-        if cfg.hold_max > 1:
-            self.hold_q = HoldQ(self.encoder.out_dim, cfg.net.hidden, cfg.hold_max)
-            init_orthogonal(self.hold_q, last_gain=1.0)
-            self.hold_q.to(self.device)
-            self.hold_q_t = copy.deepcopy(self.hold_q).requires_grad_(False)
-            self.hold_opt = adam(self.hold_q.parameters(), cfg.lr)
 
     # ------------------------------------------------------------------ acting
     def speed_map(self, u: torch.Tensor) -> torch.Tensor:
@@ -94,21 +77,6 @@ class HybridTD3:
             k = int(rng.integers(3))
         action = (k, x[0].cpu().numpy().astype(np.float32))
         return action, self.stored_action(action)
-
-    @torch.inference_mode()
-    def hold_steps(self, lidar, state, achieved, goal, action, explore: bool, rng: np.random.Generator,
-                   epsilon: float = 0.0) -> int:
-        """For how many steps the decided `action` (k, x) runs before the next decision: 1 without a
-        hold critic, else argmax_j of it (uniform over 1..hold_max with probability epsilon while
-        exploring)."""
-        if self.hold_q is None:
-            return 1
-        if explore and rng.random() < epsilon:
-            return int(rng.integers(self.cfg.hold_max)) + 1
-        lid, vec = self.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
-        k = torch.tensor([int(action[0])], device=self.device)
-        x = torch.as_tensor(np.asarray(action[1], dtype=np.float32)[None], device=self.device)
-        return int(self.hold_q(self.encoder(lid, vec), k, x).argmax(dim=1).item()) + 1
 
     @torch.inference_mode()
     def candidates(self, lidar, state, achieved, goal):
@@ -136,11 +104,9 @@ class HybridTD3:
     @property
     def decision(self) -> str:
         """The greedy rule in words, recorded with every evaluation (summary.json's policy)."""
-        rule = ("argmax_k Q1_k at the actor's speeds" if not self.decides_by_twins
-                else "argmax_k min(Q1_k, Q2_k) at the actor's speeds")
-        if self.hold_q is not None:
-            rule += f", held for argmax_j of the hold critic's values of j = 1..{self.cfg.hold_max} steps"
-        return rule
+        if not self.decides_by_twins:
+            return "argmax_k Q1_k at the actor's speeds"
+        return "argmax_k min(Q1_k, Q2_k) at the actor's speeds"
 
     def drop_policy_module(self, name: str) -> None:
         """A policy file without `name` (only Q2 may be missing: files written before 2026-12-18)."""
@@ -171,7 +137,12 @@ class HybridTD3:
         disc = torch.as_tensor(batch["discount"], device=self.device)
 
         with torch.no_grad():
-            y = r + disc * self.target_value(nlid, nvec)
+            hn = self.encoder_t(nlid, nvec)
+            un = self.actor_t(hn)
+            noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            xn = self.speed_map((un + noise).clamp(-1, 1))
+            qn = torch.min(self.nets.q1_t(hn, xn), self.nets.q2_t(hn, xn)).max(dim=1).values
+            y = r + disc * qn
 
         h = self.encoder(lid, vec)
         q1 = self.q1(h, x).gather(1, k[:, None]).squeeze(1)
@@ -179,8 +150,6 @@ class HybridTD3:
         critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self.nets.critic_step(critic_loss)
         out = {"critic_loss": float(critic_loss.item()), "q_mean": float(q1.mean().item())}
-        if self.hold_q is not None:
-            out["hold_loss"] = self.hold_update(batch, h.detach(), k, x)
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
@@ -190,44 +159,15 @@ class HybridTD3:
             self.nets.actor_step(actor_loss)
             out["actor_loss"] = float(actor_loss.item())
             self.nets.update_targets()
-            if self.hold_q is not None:
-                soft_update(self.hold_q_t, self.hold_q, cfg.polyak)
         return finite_or_raise(out)
-
-    def target_value(self, lid: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
-        """max_k min(Q1'_k, Q2'_k)(s, x') at the target actor's smoothed speeds x' (TD3's target)."""
-        cfg = self.cfg
-        hn = self.encoder_t(lid, vec)
-        un = self.actor_t(hn)
-        noise = (torch.randn_like(un) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
-        xn = self.speed_map((un + noise).clamp(-1, 1))
-        return torch.min(self.nets.q1_t(hn, xn), self.nets.q2_t(hn, xn)).max(dim=1).values
-
-    def hold_update(self, batch: dict[str, np.ndarray], h: torch.Tensor, k: torch.Tensor, x: torch.Tensor) -> float:
-        """One step of the hold critic on the batch's hold transitions (replay._holds)."""
-        j = torch.as_tensor(batch["hold_steps"], device=self.device).long()
-        with torch.no_grad():
-            y = (torch.as_tensor(batch["hold_reward"], device=self.device)
-                 + torch.as_tensor(batch["hold_discount"], device=self.device)
-                 * self.target_value(*self.inputs.batch(batch, "hold_next_")))
-        q = self.hold_q(h, k, x).gather(1, (j - 1)[:, None]).squeeze(1)
-        loss = F.mse_loss(q, y)
-        self.hold_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(self.hold_q.parameters(), self.cfg.grad_clip, foreach=True)
-        self.hold_opt.step()
-        return float(loss.item())
 
     # ------------------------------------------------------------------ state
     def modules(self) -> dict[str, nn.Module]:
-        hold = {} if self.hold_q is None else {"hold_q": self.hold_q, "hold_q_t": self.hold_q_t}
-        return {**self.nets.modules(), **hold}
+        return self.nets.modules()
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """What acting needs: the policy file holds only these."""
-        hold = {} if self.hold_q is None else {"hold_q": self.hold_q}
-        return {"encoder": self.encoder, **self.nets.critic_heads(), "actor": self.actor, **hold}
+        return {"encoder": self.encoder, **self.nets.critic_heads(), "actor": self.actor}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        hold = {} if self.hold_q is None else {"hold": self.hold_opt}
-        return {**self.nets.optimizers(), **hold}
+        return self.nets.optimizers()

@@ -262,20 +262,6 @@ class MultiPassQ(nn.Module):
         return torch.diagonal(q, dim1=1, dim2=2)  # Q_k from pass k
 
 
-class HoldQ(nn.Module):
-    """Q(s, (k, x_k), j): the value of holding the decided operation k at speed x_k for j = 1..J
-    steps and deciding every step after (TempoRL's skip critic, Biedenkapp et al., ICML 2021)."""
-
-    def __init__(self, in_dim: int, hidden: int, lengths: int, n_ops: int = 3):
-        super().__init__()
-        self.net = mlp([in_dim + n_ops + 1, hidden, hidden, lengths])
-        self.register_buffer("eye", torch.eye(n_ops))
-
-    def forward(self, h: torch.Tensor, k: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """h (B, in), k (B,) operations, x (B, 3) speeds -> (B, J): the value of each hold length."""
-        return self.net(torch.cat([h, self.eye[k], x.gather(1, k[:, None])], dim=1))
-
-
 def init_orthogonal(module: nn.Module, gain: float = math.sqrt(2), last_gain: float | None = None) -> None:
     """Orthogonal init (ReLU gain); the last linear layer gets `last_gain` if given.
 

@@ -22,7 +22,6 @@ from ..world.safety import LidarShield
 from .agents import make_agent
 from .config import ALGOS, POLICY_WEIGHTS, TrainConfig, load_config
 from .history import History
-from .hold import Hold, same_action
 
 FORMAT_VERSION = 1
 
@@ -157,7 +156,6 @@ class LearnedPlanner:
         self.history = History(agent.cfg.net.history, env.lidar.rows * env.lidar.columns)
         self._rng = np.random.default_rng(0)  # unused by a deterministic policy; the API wants one
         self.interventions = 0
-        self.hold = Hold()
 
     @property
     def decision(self) -> str:
@@ -170,37 +168,15 @@ class LearnedPlanner:
 
     def reset(self, env: Any, obs: dict) -> None:
         self.history.reset(obs)
-        self.hold.reset()
         self._started = False
 
     def act(self, obs: dict) -> Any:
-        """This step's action: the held one (a policy with a hold critic, TrainConfig.hold_max) while
-        its hold lasts and, with a shield, the scan predicts it clear; else a new decision."""
         if self._started:
             self.history.push(obs)
         self._started = True
-        lidar, state, achieved, goal = window = self.history.window()
-        held = self.hold.next()
-        if held is not None and self.shield is not None and not self._clear(held[0], lidar, achieved):
-            self.hold.stop()
-            held = None
-        if held is None:
-            action = self.decide(*window)
-            if self.agent.cfg.hold_max > 1:
-                self.hold.start(action, None, self.agent.hold_steps(*window, action, explore=False, rng=self._rng))
-        else:
-            action = held[0]
-        if not self.landing:
-            return action
-        landed = land(self.action_mode, action, achieved[-1], goal, self._env)
-        if not same_action(landed, action):  # the goal's coordinate is met: decide again
-            self.hold.stop()
-        return landed
-
-    def _clear(self, action: Any, lidar: np.ndarray, achieved: np.ndarray) -> bool:
-        """Whether the shield predicts `action` clear on the newest scan."""
-        scan = lidar[-1].reshape(self._scan_shape) * self._max_range
-        return bool(self.shield.clearances(scan, achieved[-1], self.action_mode, [action])[0] >= self.shield.required)
+        lidar, state, achieved, goal = self.history.window()
+        action = self.decide(lidar, state, achieved, goal)
+        return land(self.action_mode, action, achieved[-1], goal, self._env) if self.landing else action
 
     def decide(self, lidar, state, achieved, goal) -> Any:
         """The action for this history window: the greedy one, or the shield's pick among the

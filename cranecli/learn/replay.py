@@ -15,11 +15,6 @@ and recomputes the goal-dependent part with one batched `compute_reward`. Strate
             `switch_epoch` epochs, then 0.3.
 Timeouts are not terminal: a return that reaches the end of an episode without a collision or a
 success bootstraps from the last observation.
-
-With `hold_max` > 1 each sample also carries a hold transition (TrainConfig.hold_max, TempoRL's skip
-transitions): a length j drawn uniformly among the runs of its stored action repeated from the
-sampled step on (at most hold_max), the j-step return under the same goal and the frame after it.
-A plain replay draws nothing for them, so its batches stay what they were.
 """
 
 from __future__ import annotations
@@ -61,9 +56,8 @@ class EpisodeReplay:
 
     def __init__(self, capacity_steps: int, n_lidar: int, state_dim: int, action_dim: int,
                  history: int, her: HERConfig, gamma: float, n_step: int,
-                 reward_fn: RewardFn, success_fn: SuccessFn, seed: int = 0, hold_max: int = 1):
+                 reward_fn: RewardFn, success_fn: SuccessFn, seed: int = 0):
         self.cap = int(capacity_steps)
-        self.hold_max = int(hold_max)  # > 1: each batch also holds a hold transition per sample
         self.history, self.her, self.gamma, self.n_step = history, her, gamma, n_step
         self.reward_fn, self.success_fn = reward_fn, success_fn
         self.lidar = np.zeros((self.cap, n_lidar), dtype=np.uint8)
@@ -170,27 +164,10 @@ class EpisodeReplay:
             g_idx = self._relabel_offsets(t, T)
             goal[relabel] = self.achieved[(start + g_idx)[relabel] % self.cap]
 
-        ret, discount, m = self._returns(start, t, T, goal, np.full(batch, self.n_step))
-        out = {
-            **self._window(start, t, "obs_"),
-            **self._window(start, t + m, "next_"),
-            "goal": goal,
-            "action": self.action[(start + t) % self.cap],
-            "reward": ret,
-            "discount": discount,
-            "relabelled": relabel,
-        }
-        if self.hold_max > 1:
-            out.update(self._holds(start, t, T, goal))
-        return out
-
-    def _returns(self, start: np.ndarray, t: np.ndarray, T: np.ndarray, goal: np.ndarray,
-                 length: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The discounted return of up to `length` steps from step t under `goal`, the discount on
-        the value after them (0 past a collision or a success) and the steps summed (>= 1)."""
-        batch, n = t.size, int(length.max())
+        # n-step returns under the (possibly new) goal.
+        n = self.n_step
         steps = t[:, None] + np.arange(n)[None]  # (B, n)
-        valid = (steps < T[:, None]) & (np.arange(n)[None] < length[:, None])
+        valid = steps < T[:, None]
         s_now = (start[:, None] + np.minimum(steps, T[:, None] - 1)) % self.cap
         s_next = (s_now + 1) % self.cap
         gb = np.broadcast_to(goal[:, None], (batch, n, 3)).reshape(-1, 3)
@@ -203,30 +180,21 @@ class EpisodeReplay:
         use = valid & before_done
         disc = self.gamma ** np.arange(n)
         ret = (r * use * disc).sum(axis=1)
-        m = use.sum(axis=1)
+        m = use.sum(axis=1)  # steps summed (>= 1)
         terminal = (done & use).any(axis=1)
         discount = np.where(terminal, 0.0, self.gamma ** m)
-        return ret.astype(np.float32), discount.astype(np.float32), m
 
-    def hold_runs(self, start: np.ndarray, t: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """How many steps from step t on repeat step t's stored action exactly, at most hold_max:
-        the holds a transition's episode contains (a held decision, or the same saturated action
-        decided again)."""
-        J = self.hold_max
-        steps = t[:, None] + np.arange(J)[None]
-        slots = (start[:, None] + np.minimum(steps, T[:, None] - 1)) % self.cap
-        acts = self.action[slots]  # (B, J, A)
-        same = (acts == acts[:, :1]).all(axis=2) & (steps < T[:, None])
-        return np.cumprod(same, axis=1).sum(axis=1)
-
-    def _holds(self, start: np.ndarray, t: np.ndarray, T: np.ndarray, goal: np.ndarray) -> dict[str, np.ndarray]:
-        """Each sampled step's hold transition (TempoRL's skip transition): a length j drawn
-        uniformly among the holds its episode contains from t, the j-step return and the frame after."""
-        runs = self.hold_runs(start, t, T)
-        j = 1 + np.floor(self.rng.random(t.size) * runs).astype(np.int64)
-        ret, discount, m = self._returns(start, t, T, goal, j)
-        return {**self._window(start, t + m, "hold_next_"), "hold_steps": j,
-                "hold_reward": ret, "hold_discount": discount}
+        obs_frame = t
+        next_frame = t + m
+        return {
+            **self._window(start, obs_frame, "obs_"),
+            **self._window(start, next_frame, "next_"),
+            "goal": goal,
+            "action": self.action[(start + t) % self.cap],
+            "reward": ret.astype(np.float32),
+            "discount": discount.astype(np.float32),
+            "relabelled": relabel,
+        }
 
     def _window(self, start: np.ndarray, frame: np.ndarray, prefix: str) -> dict[str, np.ndarray]:
         """History of `history` frames ending at `frame`, padded by repeating the episode's first frame."""

@@ -44,7 +44,6 @@ from .agents import make_agent
 from .parts import linear_schedule
 from .config import TrainConfig
 from .history import History
-from .hold import Hold, same_action
 from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
 
@@ -63,59 +62,39 @@ class EpisodeResult:
     outcome: str
     steps: int
     switches: int
-    decisions: int  # steps with a decision (fewer than steps where decisions are held)
     world_id: int
     task_id: int
 
 
 class ActingAgent:
     """An agent as the episode loop's driver: acts on its scan history (exploring, or uniformly at
-    random in warm-up), holds each decision for the steps its hold critic chose (TrainConfig.hold_max)
-    and keeps each step's stored action for the replay."""
+    random in warm-up) and keeps each step's stored action for the replay."""
 
     def __init__(self, agent, history: History, rng: np.random.Generator, explore: bool,
                  random_actions: bool = False, epsilon: float = 0.0):
         self.agent, self.history, self.rng = agent, history, rng
         self.explore, self.random_actions, self.epsilon = explore, random_actions, epsilon
         self.stored: list[np.ndarray] = []
-        self.hold = Hold()
-        self.decisions = 0
 
     def reset(self, env: TowerCraneEnv, obs: dict) -> None:
         self.history.reset(obs)
         self.stored = []
-        self.hold.reset()
-        self.decisions = 0
 
     def act(self, obs: dict):
         if self.stored:  # the reset's observation is in the history already
             self.history.push(obs)
         if self.random_actions:
             action, stored = self.agent.random_action(self.rng)
-            self.decisions += 1
         else:
-            action, stored = self._decide_or_hold()
+            lidar, state, achieved, goal = self.history.window()
+            action, stored = self.agent.act(lidar, state, achieved, goal, explore=self.explore, rng=self.rng,
+                                            epsilon=self.epsilon)
+            cfg = self.agent.cfg
+            if cfg.lands(self.explore):
+                action = land(self.agent.action_mode, action, achieved[-1], goal, cfg.env)
+                stored = self.agent.stored_action(action)  # the replay learns the move made
         self.stored.append(stored)
         return action
-
-    def _decide_or_hold(self):
-        lidar, state, achieved, goal = window = self.history.window()
-        held = self.hold.next()
-        if held is None:
-            action, stored = self.agent.act(*window, explore=self.explore, rng=self.rng, epsilon=self.epsilon)
-            self.decisions += 1
-            if self.agent.cfg.hold_max > 1:
-                self.hold.start(action, stored, self.agent.hold_steps(
-                    *window, action, explore=self.explore, rng=self.rng, epsilon=self.epsilon))
-        else:
-            action, stored = held
-        cfg = self.agent.cfg
-        if cfg.lands(self.explore):
-            landed = land(self.agent.action_mode, action, achieved[-1], goal, cfg.env)
-            if not same_action(landed, action):  # the goal's coordinate is met: decide again
-                self.hold.stop()
-                action, stored = landed, self.agent.stored_action(landed)  # the replay learns the move made
-        return action, stored
 
 
 def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Generator, *,
@@ -139,7 +118,7 @@ def run_episode(env: TowerCraneEnv, agent, history: History, rng: np.random.Gene
     ep = Episode(np.asarray(lidar), np.asarray(state), np.asarray(ach), env.goal.astype(np.float32),
                  np.asarray(driver.stored), np.asarray(colls, dtype=bool), np.asarray(costs, dtype=np.float32))
     return EpisodeResult(ep, played.ret, played.outcome == "reached", played.outcome, len(colls),
-                         sum(switched), driver.decisions, env.world.world_id, env.task.task_id)
+                         sum(switched), env.world.world_id, env.task.task_id)
 
 
 @dataclass
@@ -187,7 +166,7 @@ class Trainer:
             cfg.buffer_steps, n_lid, cfg.env.state_dim, self.agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
             cfg.n_step,
             reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
-            success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1, hold_max=cfg.hold_max)
+            success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)
         self.state = TrainState()
         self.extra_meta = extra_meta or {}
         self.on_episode = on_episode
@@ -209,7 +188,7 @@ class Trainer:
             row = {"epoch": st.episode // cfg.episodes_per_epoch, "episode": st.episode,
                    "world_id": res.world_id, "task_id": res.task_id, "return": res.ret,
                    "success": res.success, "outcome": res.outcome, "steps": res.steps,
-                   "switches": res.switches, "decisions": res.decisions, "critic_loss": losses.get("critic_loss", np.nan),
+                   "switches": res.switches, "critic_loss": losses.get("critic_loss", np.nan),
                    "actor_loss": losses.get("actor_loss", np.nan), "epsilon": self.epsilon(),
                    "collect_s": collect_s, "update_s": self.last_update_s if losses else 0.0,
                    "wall_s": st.wall}
@@ -373,15 +352,11 @@ class Trainer:
         obs, _ = self.env.reset(seed=12345)
         self.history.reset(obs)
         win = self.history.window()
-        trained = self._sync_policy_agent()
-        a1, _ = trained.act(*win, explore=False, rng=self.rng)
+        a1, _ = self._sync_policy_agent().act(*win, explore=False, rng=self.rng)
         a2, _ = reloaded.act(*win, explore=False, rng=self.rng)
         if not np.allclose(np.hstack([np.ravel(x) for x in _flat(a1)]),
                            np.hstack([np.ravel(x) for x in _flat(a2)]), atol=1e-5):
             raise RuntimeError("the saved policy does not reproduce the trained agent's actions")
-        if self.cfg.hold_max > 1 and (trained.hold_steps(*win, a1, explore=False, rng=self.rng)
-                                      != reloaded.hold_steps(*win, a1, explore=False, rng=self.rng)):
-            raise RuntimeError("the saved policy does not reproduce the trained agent's holds")
 
     # ------------------------------------------------------------------ checkpoint / resume
     def save_checkpoint(self) -> Path:
