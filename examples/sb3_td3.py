@@ -1,7 +1,8 @@
 """Stable-Baselines3 TD3 (or SAC, `--algo sac`) + HER on crane, trained and then scored by `crane eval`
 (examples/README.md).
 
-Train (one seed; the budget is counted in episodes, as `crane train`'s 24 x 25 = 600):
+Train (one seed; the budget is counted in episodes, as `crane train`'s, whose default was 24 x 25 = 600
+when the runs in examples/README.md were made and is 32 x 25 = 800 since commit 0a224d8):
 
     python examples/sb3_td3.py --seed 0 --episodes 600 --out runs/sb3-td3-s0
 

@@ -466,7 +466,9 @@ def _committed_runs_with_retired_options() -> list[Path]:
     from cranecli.world.config import RetiredSetting, without_retired
 
     found = []
-    for path in sorted((REPO / "runs").rglob("config.json")):
+    # The folders git keeps (.gitignore): a local work folder under runs/ is not part of the repository.
+    committed = ("reference", "explore", "reference-next")
+    for path in sorted(p for d in committed for p in (REPO / "runs" / d).rglob("config.json")):
         try:
             without_retired(TrainConfig, json.loads(path.read_text())["config"])
         except RetiredSetting:

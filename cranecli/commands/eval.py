@@ -26,7 +26,7 @@ from .console import console, note, user_errors
 
 # The generalisation suite spends its trials on distinct lifts: the repeats of a lift nearly always
 # end alike: for a fixed budget of trials, one repeat of many lifts gives the tightest interval
-# (600 lifts x 1: about 0.06 wide against 0.17 for 60 x 10, README, evaluation).
+# (600 lifts x 1: about 0.06 wide against 0.17 for 60 x 10; docs/experiments.md, "Statistics").
 SUITE_REPEATS = 1
 
 
