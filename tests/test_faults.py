@@ -8,6 +8,7 @@ which is how docs/fault-suite.md counts them.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
@@ -25,6 +26,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cranecli.cli import app
+from cranecli.learn.config import TrainConfig
 from cranecli.world.model import Task, World
 from cranecli.world.storage import MANIFEST_FILE, load_set, write_set
 
@@ -440,29 +442,27 @@ def test_every_read_verifies_what_it_reads(ws, case):
     check(ws, case)
 
 
-RETIRED_OFF = {"epsilon_random_speed": False, "actor_preact_penalty": 0.0, "hold_steps": 1, "critics": 2,
-               "collision_share": 0.0, "hold_max": 1,
-               "her": {"redraw_reached": False},
-               "net": {"lidar_sectors": 0, "layer_norm": False, "lidar_proximity": False},
-               "env": {"reward": {"proximity_penalty": 0.0, "proximity_distance": 2.0}, "lidar": {"frame": "world"}}}
+def _set_retired_off(conf: dict, cls: type) -> None:
+    """Put every setting `cls` (and each config group under it) lists in RETIRED into `conf` at its off
+    value, as a run saved before the option was removed holds it."""
+    from dataclasses import fields, is_dataclass
 
-
-def _merge(into: dict, extra: dict) -> None:
-    for k, v in extra.items():
-        _merge(into[k], v) if isinstance(v, dict) else into.__setitem__(k, v)
+    conf.update(copy.deepcopy(getattr(cls, "RETIRED", {})))
+    for f in fields(cls):
+        if callable(f.default_factory) and is_dataclass(f.default_factory) and f.name in conf:
+            _set_retired_off(conf[f.name], f.default_factory)
 
 
 def test_a_policy_saved_with_retired_options_off_still_evaluates(ws):
     """Runs saved before an option was removed hold it at its off value: they evaluate as before."""
     for name in ("policy.json", "config.json"):
-        edit_json(ws / "run" / name, lambda d: _merge(d["config"], RETIRED_OFF))
+        edit_json(ws / "run" / name, lambda d: _set_retired_off(d["config"], TrainConfig))
     res = run_case(ws, EV0 + ["{ws}/w/test"])
     assert res.exit_code == 0 and res.exception is None, res.output
 
 
 def _committed_runs_with_retired_options() -> list[Path]:
     """The committed run folders whose config.json trained with a removed option switched on."""
-    from cranecli.learn.config import TrainConfig
     from cranecli.world.config import RetiredSetting, without_retired
 
     found = []
