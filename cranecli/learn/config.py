@@ -117,7 +117,8 @@ class TrainConfig:
     # learns the values of the moves the greedy policy will make near the goal. Needs `landing`. In no
     # profile: five seeds against the default's five, suite 87.2% against 84.9% (+2.3 [-2.1, +6.6] over
     # lifts and seeds, signed-rank p 0.0039), test 92.6% against 89.2%, worst seed 84.3% against 79.7%;
-    # the pooled interval spans 0 (docs/experiments.md, 2026-12-21).
+    # the pooled interval spans 0 (docs/experiments.md, 2026-12-21). With n_step=5 and policy_members=3
+    # on top, three seeds reached 84.4% (one seed 76.7%): the gains of the two do not add (2026-12-22).
     landing_explore: bool = False
     torch_threads: int = 2
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
