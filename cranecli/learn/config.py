@@ -75,9 +75,9 @@ class TrainConfig:
     buffer_steps: int = 200_000
     lr: float = 1e-3
     gamma: float = 0.98
-    # 1 reached no goal in 6 epochs on two seeds; 5 against 3: suite 87.2% against 84.9% (three seeds
-    # against five, +2.3 [-1.7, +6.3], every seed 86.8-87.5%) with 6.08 switches per solved test trial
-    # against 4.97 (docs/experiments.md, 2026-12-22).
+    # 1 reached no goal in 6 epochs on two seeds; 5 against 3: suite 85.6% against 84.9% (six seeds against
+    # five, +0.7 [-5.1, +6.0]; the first three had been 86.8-87.5%, the next three 75.7-92.2%) with 5.93
+    # switches per solved test trial against 4.97 (docs/experiments.md, 2026-12-22).
     n_step: int = 3
     # The paper's 0.995 (profile `paper`); the default's 0.99 moves the targets twice as fast, which
     # learned sooner on the toy task within a CPU budget (README, departures).
