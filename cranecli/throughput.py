@@ -7,7 +7,8 @@ Decision time: one deterministic action from a history window, batch 1, one thre
 per-step cost on one CPU core), each window one new scan after the last, as in an episode; the
 shielded decision adds scoring the candidates and the shield's check of every lidar return. Update
 time: one optimisation step of the default profile's hybrid agent on a full-size batch (every
-network and the replay sampling included). Dense rate: a fixed float32 matmul on the update's
+network and the replay sampling included), at the profile's precision (`update_ms`) and at each
+precision (`update_float32_ms`, `update_bfloat16_ms`), alternating. Dense rate: a fixed float32 matmul on the update's
 threads, so `update_ms * dense_gflops` compares update speed across machines (a machine twice as
 fast at dense arithmetic halves update_ms).
 """
@@ -17,13 +18,15 @@ from __future__ import annotations
 import os
 import statistics
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
 import torch
 
 from .learn.agents import make_agent
-from .learn.config import profile_config
+from .learn.config import UPDATE_PRECISIONS, profile_config
+from .learn.parts import update_precision
 from .learn.replay import Episode, EpisodeReplay
 from .world.config import EnvConfig
 from .world.env import TowerCraneEnv
@@ -166,17 +169,26 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
     if pinned is not None:
         pinned()
     torch.set_num_threads(cfg.torch_threads)
-    for _ in range(3):
-        agent.update(rb.sample(cfg.batch_size))
-    updates = []
+    # Both update precisions (TrainConfig.update_precision), alternating so machine load falls on both.
+    precisions = {p: replace(cfg, update_precision=p) for p in UPDATE_PRECISIONS}
+    times: dict[str, list[float]] = {p: [] for p in precisions}
+    for c in precisions.values():
+        with update_precision(c):
+            for _ in range(3):
+                agent.update(rb.sample(cfg.batch_size))
     for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(10):
-            agent.update(rb.sample(cfg.batch_size))
-        updates.append((time.perf_counter() - t) / 10 * 1e3)
+        for p, c in precisions.items():
+            with update_precision(c):
+                t = time.perf_counter()
+                for _ in range(10):
+                    agent.update(rb.sample(cfg.batch_size))
+            times[p].append((time.perf_counter() - t) / 10 * 1e3)
+    updates = times[cfg.update_precision]
     dense = dense_gflops(cfg.torch_threads)
     torch.set_num_threads(threads)
     return {"decision_ms": statistics.median(decisions),
             "shielded_decision_ms": statistics.median(shielded_ms), "update_ms": statistics.median(updates),
+            "update_float32_ms": statistics.median(times["float32"]),
+            "update_bfloat16_ms": statistics.median(times["bfloat16"]),
             "update_batch": float(cfg.batch_size), "update_threads": float(cfg.torch_threads),
             "replay_bytes_per_step": rb.bytes_per_step(), "dense_gflops": dense}

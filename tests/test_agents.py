@@ -6,6 +6,7 @@ Each runs on the numpy toy crane (4 x 32 lidar) with the smoke profile's tiny ne
 from __future__ import annotations
 
 import io
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import torch
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import apply_overrides, profile_config
 from cranecli.learn.history import History
+from cranecli.learn.parts import update_precision
 from cranecli.learn.policy import load_agent, save_policy
 from cranecli.learn.replay import EpisodeReplay
 from cranecli.learn.trainer import Trainer, run_episode
@@ -188,6 +190,46 @@ def test_update_returns_finite_float_losses(algo):
     batch["reward"] = batch["reward"] * np.nan
     with pytest.raises(FloatingPointError):
         agent.update(batch)
+
+
+@pytest.mark.parametrize("algo", ["hybrid-td3", "td3"])
+def test_a_bfloat16_update_is_close_to_float32_keeps_float32_weights_and_learns(algo):
+    ref, low = new_agent(algo, lr=1e-2, target_noise=0.0), new_agent(algo, lr=1e-2, target_noise=0.0)
+    low_cfg = replace(low.cfg, update_precision="bfloat16")
+    batch = fixed_batch(ref, size=128)
+    l_ref = ref.update(batch)["critic_loss"]
+    with update_precision(low_cfg):
+        assert torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+        l_low = low.update(batch)["critic_loss"]
+    assert l_low == pytest.approx(l_ref, rel=0.05)  # bfloat16 keeps 8 bits of mantissa: about 0.4%
+    for m, m2 in zip(ref.modules().values(), low.modules().values()):
+        for a, b in zip(m.parameters(), m2.parameters()):
+            assert b.dtype == torch.float32
+            # Adam's first step moves each weight by about lr either way, so they differ by 2 lr at most
+            assert torch.allclose(a, b, atol=2.1e-2)
+    with update_precision(low_cfg):
+        losses = [low.update(batch)["critic_loss"] for _ in range(25)]
+    assert all(np.isfinite(losses)) and np.mean(losses[-3:]) < 0.6 * l_low, losses
+
+
+def test_the_trainer_updates_at_the_configured_precision(tmp_path):
+    seen = []
+    for precision in ("float32", "bfloat16"):
+        cfg = small_cfg("hybrid-td3", update_precision=precision, epochs=1)
+        (tmp_path / precision).mkdir()
+        tr = Trainer(cfg, tmp_path / precision, env=make_toy_env("hybrid", max_steps=MAX_STEPS), eval_env=None)
+        plain = tr.agent.update
+
+        def spy(batch, plain=plain):
+            seen.append((precision, torch.is_autocast_enabled("cpu")))
+            return plain(batch)
+
+        tr.agent.update = spy
+        tr.run()
+        tr.close()
+    assert ("float32", True) not in seen and ("bfloat16", False) not in seen
+    assert {p for p, _ in seen} == {"float32", "bfloat16"}
+    assert not torch.is_autocast_enabled("cpu")
 
 
 # ---------------------------------------------------------------------- files

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -311,6 +312,47 @@ def test_train_seeds_makes_one_run_per_seed(tiny_set, tmp_path):
         assert ev["epoch"].tolist() == [0, 1]
     res = runner.invoke(app, ["train", "--seeds", "0,0", "--run", str(run)])
     assert res.exit_code == 1 and "distinct" in res.output
+
+
+def _processes_naming(text: str) -> list[int]:
+    """PIDs of the live processes whose command line holds `text` (Linux /proc)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode():
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
+def test_stopping_a_several_seed_train_stops_its_seeds(tiny_set, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "runs" / "hyb"
+    parent = subprocess.Popen([sys.executable, "-m", "cranecli.cli", "train", "--profile", "smoke", "--worlds",
+                               str(tiny_set / "train"), "--run", str(run), "--seeds", "0,1", "--parallel", "2",
+                               "--epochs", "500"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not all(
+                (run.with_name(f"hyb-s{s}") / "checkpoints" / "last").is_dir() for s in (0, 1)):
+            time.sleep(0.2)
+        assert len(_processes_naming(str(run.with_name("hyb-s")))) == 2, "both seeds should be training"
+        parent.send_signal(signal.SIGTERM)
+        assert parent.wait(timeout=90) != 0
+        assert _processes_naming(str(run.with_name("hyb-s"))) == []  # no seed left training on its own
+        for s in (0, 1):
+            folder = run.with_name(f"hyb-s{s}")
+            assert not (folder / ".crane.lock").exists()
+            assert (folder / "checkpoints" / "last" / "state.json").is_file()  # resumable
+    finally:
+        parent.kill()
+        for pid in _processes_naming(str(run.with_name("hyb-s"))):
+            os.kill(pid, signal.SIGKILL)
 
 
 # --------------------------------------------------------------------------- operation counts

@@ -44,13 +44,29 @@ def train_seeds(argv: list[str], run: Path, seeds: list[int], parallel: int, res
     starts again, and the others start."""
     import subprocess
 
-    from ..learn.run_folder import never_checkpointed
-
     base = list(argv)  # the options every seed shares
     run.parent.mkdir(parents=True, exist_ok=True)
     pending = list(seeds)
     running: list[tuple[int, subprocess.Popen, object]] = []
     failed = []
+    try:
+        _run_children(base, run, pending, running, failed, parallel, resume)
+    finally:  # an interrupt (Ctrl-C, or SIGTERM to this process alone) stops the seeds it started
+        _stop_children(running)
+    if failed:
+        raise CraneError(f"the runs of seeds {', '.join(map(str, failed))} failed: see their output "
+                         f"above or in {run.name}-s<seed>.log, then rerun with --resume")
+
+
+def _run_children(base: list[str], run: Path, pending: list[int], running: list, failed: list[int],
+                  parallel: int, resume: bool) -> None:
+    """Start the pending seeds `parallel` at a time and wait for all; `running` and `failed` are the
+    caller's, so it can stop what is still running when this is interrupted."""
+    import subprocess
+    import time
+
+    from ..learn.run_folder import never_checkpointed
+
     while pending or running:
         while pending and len(running) < parallel:
             s = pending.pop(0)
@@ -74,11 +90,24 @@ def train_seeds(argv: list[str], run: Path, seeds: list[int], parallel: int, res
                 failed.append(s)
             console.print(f"seed {s}: {'failed' if proc.returncode else 'done'} (exit {proc.returncode})")
         if running:
-            import time
             time.sleep(0.5)
-    if failed:
-        raise CraneError(f"the runs of seeds {', '.join(map(str, failed))} failed: see their output "
-                         f"above or in {run.name}-s<seed>.log, then rerun with --resume")
+
+
+def _stop_children(running: list) -> None:
+    """SIGTERM to every seed still running (each keeps its last checkpoint, as on its own Ctrl-C)."""
+    import subprocess
+
+    for _, proc, _ in running:
+        if proc.poll() is None:
+            proc.terminate()
+    for _, proc, log in running:
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        if log:
+            log.close()
 
 
 def validation_worlds(worlds: Path, eval_worlds: Optional[Path]) -> Optional[Path]:

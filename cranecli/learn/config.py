@@ -19,6 +19,7 @@ ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
 HER_STRATEGIES = ("none", "near", "priority", "future")
 PROFILES = ("smoke", "default", "paper")
 POLICY_WEIGHTS = ("online", "target")
+UPDATE_PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,10 @@ class TrainConfig:
     # on top, three seeds reached 84.4% (one seed 76.7%): the gains of the two do not add (2026-12-22).
     landing_explore: bool = False
     torch_threads: int = 2
+    # The arithmetic of the training update: "float32", or "bfloat16" (autocast: matmuls, convolutions
+    # and the LSTM's gates in bfloat16, weights, optimiser state, losses and gradient norms in float32;
+    # parts.update_precision). Acting and validation stay float32 either way.
+    update_precision: str = "float32"
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps (fixed, and learned by a hold critic), more than two
     # critic heads (Maxmin) and a share of each minibatch drawn from the steps before a collision trained
@@ -275,6 +280,7 @@ MAX_EPISODES = 10_000_000  # epochs x episodes_per_epoch: beyond it a run cannot
 # setting missing here, so a new field cannot skip the check.
 RULES: dict[str, Range | tuple[str, ...]] = {
     "algo": ALGOS, "profile": PROFILES, "device": ("cpu", "cuda"), "policy_weights": POLICY_WEIGHTS,
+    "update_precision": UPDATE_PRECISIONS,
     "seed": Range(0, 2**32 - 1), "epochs": Range(1, MAX_EPISODES),
     "episodes_per_epoch": Range(1, MAX_EPISODES), "max_steps": Range(1, 100_000),
     "batch_size": Range(1, 65_536), "updates_per_episode": Range(0, 100_000),
@@ -423,6 +429,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
         (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),
+        (cfg.update_precision == "float32" or cfg.algo != "dueling-dqn",
+         "update_precision=bfloat16 is for hybrid-td3 and td3: the residual trunk's bfloat16 convolution "
+         "backward gave NaN weight gradients on torch 2.13 (the smoke profile's networks)"),
     ]
     for ok, message in checks:
         if not ok:

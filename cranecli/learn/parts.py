@@ -56,6 +56,15 @@ def soft_update(target: nn.Module, source: nn.Module, polyak: float) -> None:
         torch._foreach_add_(ts, ss, alpha=1.0 - polyak)
 
 
+def update_precision(cfg) -> torch.autocast:
+    """The context a training update runs in (TrainConfig.update_precision): bfloat16 autocast on the
+    config's device, or a disabled one (float32). Parameters, Adam's state and the losses stay float32
+    under autocast, so only the activations and the matmul/convolution inputs lose precision."""
+    device_type = "cuda" if str(cfg.device).startswith("cuda") else "cpu"
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=cfg.update_precision == "bfloat16",
+                          cache_enabled=False)
+
+
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
     if duration <= 0:
         return end

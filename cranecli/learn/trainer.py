@@ -41,7 +41,7 @@ from ..world.episode import play
 from ..world.reward import is_success, reward as reward_fn
 from ..world.tasks import GeneratedTasks, StoredTasks
 from .agents import make_agent
-from .parts import linear_schedule
+from .parts import linear_schedule, update_precision
 from .config import TrainConfig
 from .history import History
 from .policy import load_agent, policy_weights, save_policy
@@ -226,7 +226,8 @@ class Trainer:
         t0 = time.perf_counter()
         for _ in range(self.cfg.updates_per_episode):
             try:
-                out = self.agent.update(self.replay.sample(self.cfg.batch_size))
+                with update_precision(self.cfg):
+                    out = self.agent.update(self.replay.sample(self.cfg.batch_size))
             except FloatingPointError as e:
                 raise TrainingDiverged(self._diverged_message(e)) from None
             for k, v in out.items():
