@@ -15,6 +15,7 @@ import torch
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import apply_overrides, profile_config
 from cranecli.learn.history import History
+from cranecli.learn.networks import Float32Output, mlp
 from cranecli.learn.parts import update_precision
 from cranecli.learn.policy import load_agent, save_policy
 from cranecli.learn.replay import EpisodeReplay
@@ -210,6 +211,27 @@ def test_a_bfloat16_update_is_close_to_float32_keeps_float32_weights_and_learns(
     with update_precision(low_cfg):
         losses = [low.update(batch)["critic_loss"] for _ in range(25)]
     assert all(np.isfinite(losses)) and np.mean(losses[-3:]) < 0.6 * l_low, losses
+
+
+def test_the_actor_output_stays_float32_under_autocast_and_keeps_a_gradient_when_saturated():
+    torch.manual_seed(0)
+    actor = mlp([8, 16, 3], torch.nn.Tanh(), float32_output=True)
+    plain = mlp([8, 16, 3], torch.nn.Tanh())
+    plain.load_state_dict(actor.state_dict())  # the same parameter names: policies load either way
+    x = torch.randn(64, 8) * 20  # pre-activations far beyond tanh's bend
+    assert torch.equal(actor(x), plain(x))
+    grads = {}
+    for name, net in (("float32 output", actor), ("bfloat16 output", plain)):
+        xg = x.clone().requires_grad_(True)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            y = net(xg)
+        y.sum().backward()
+        grads[name] = (y.dtype, xg.grad)
+    assert grads["float32 output"][0] == torch.float32 and grads["bfloat16 output"][0] == torch.bfloat16
+    # bfloat16's tanh rounds to +-1 and passes exactly 0 back from saturated units; float32 does not
+    assert (grads["bfloat16 output"][1] == 0).sum() > (grads["float32 output"][1] == 0).sum()
+    assert (grads["float32 output"][1] != 0).all()
+    assert isinstance(make_agent(small_cfg("hybrid-td3")).actor, Float32Output)
 
 
 def test_the_trainer_updates_at_the_configured_precision(tmp_path):

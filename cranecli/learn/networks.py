@@ -223,8 +223,9 @@ class Encoder(nn.Module):
         return torch.stack(rows) + F.linear(vec, self._w_vec, self._bias)
 
 
-def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
-    """Linear layers with ReLU between them."""
+def mlp(sizes: list[int], out_act: nn.Module | None = None, float32_output: bool = False) -> nn.Sequential:
+    """Linear layers with ReLU between them; with `float32_output` the last layer and `out_act` run
+    in float32 under autocast (Float32Output)."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
@@ -232,7 +233,21 @@ def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
             layers.append(nn.ReLU())
     if out_act is not None:
         layers.append(out_act)
-    return nn.Sequential(*layers)
+    return (Float32Output if float32_output else nn.Sequential)(*layers)
+
+
+class Float32Output(nn.Sequential):
+    """An mlp whose last linear layer and output activation run in float32 when autocast is on (the
+    same values and parameter names as nn.Sequential otherwise). A bfloat16 tanh rounds to +-1 from a
+    pre-activation of about 3.5 on and passes exactly no gradient back (float32: 3.6e-3 at 3.5), so a
+    saturated actor unit could not return; the actor saturates by design (its speeds are mostly +-1)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        *body, last, act = self
+        for m in body:
+            x = m(x)
+        with torch.autocast(x.device.type, enabled=False):
+            return act(last(x.float()))
 
 
 class MultiPassQ(nn.Module):

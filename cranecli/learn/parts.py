@@ -103,7 +103,7 @@ class TwinCriticNets:
         self.encoder = Encoder(n, env.lidar.rows, env.lidar.columns, vec_dim(env, n.goal_scales))
         h = self.encoder.out_dim
         self.q1, self.q2 = make_q(h, n.hidden), make_q(h, n.hidden)
-        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh())
+        self.actor = mlp([h, n.hidden, n.hidden, 3], nn.Tanh(), float32_output=True)
         init_orthogonal(self.encoder)
         for q in (self.q1, self.q2):
             init_orthogonal(q, last_gain=1.0)
