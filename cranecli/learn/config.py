@@ -127,7 +127,8 @@ class TrainConfig:
     # parts.update_precision). Acting and validation stay float32 either way. In no profile: on an
     # AVX512_BF16 CPU the update runs about 2x faster (a default run alone 22 min 14 s against 34 min
     # 21 s), five seeds scored 85.2-94.0% on the suite (89.0% pooled against the default's 86.0%) and
-    # the sixth never learned (7.0%), which no float32 run did (docs/experiments.md, 2026-12-24).
+    # the sixth never learned (7.0%), which no float32 run did (docs/experiments.md, 2026-12-24); those
+    # runs had the actor's output in bfloat16 as well (networks.Float32Output keeps it float32 since).
     update_precision: str = "float32"
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps (fixed, and learned by a hold critic), more than two
