@@ -122,6 +122,30 @@ def dense_gflops(threads: int, size: int = 2048, repeats: int = 3) -> float:
     return statistics.median(runs)
 
 
+def precision_update_ms(agent, cfg, batch: Callable[[], dict], repeats: int, updates: int = 10) -> dict[str, float]:
+    """Median ms per update of `agent` at each of UPDATE_PRECISIONS, each update in its own precision
+    context as the trainer runs it. The precisions alternate within every repeat so that the
+    machine's load falls on both alike; a few updates at each first, as oneDNN picks its kernels on
+    first use. `batch()` gives each update's batch (a fresh replay sample, or a fixed list cycled)."""
+    sides = {p: replace(cfg, update_precision=p) for p in UPDATE_PRECISIONS}
+
+    def ms(c, n: int) -> float:
+        t = time.perf_counter()
+        for _ in range(n):
+            b = batch()
+            with update_precision(c):
+                agent.update(b)
+        return (time.perf_counter() - t) / n * 1e3
+
+    for c in sides.values():
+        ms(c, 3)
+    runs: dict[str, list[float]] = {p: [] for p in sides}
+    for _ in range(repeats):
+        for p, c in sides.items():
+            runs[p].append(ms(c, updates))
+    return {p: statistics.median(v) for p, v in runs.items()}
+
+
 def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict[str, float]:
     """Decision time (one thread) first; then `pinned()` (if given) releases a one-core pin, and the
     update runs with the profile's torch threads."""
@@ -169,26 +193,11 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
     if pinned is not None:
         pinned()
     torch.set_num_threads(cfg.torch_threads)
-    # Both update precisions (TrainConfig.update_precision), alternating so machine load falls on both.
-    precisions = {p: replace(cfg, update_precision=p) for p in UPDATE_PRECISIONS}
-    times: dict[str, list[float]] = {p: [] for p in precisions}
-    for c in precisions.values():
-        with update_precision(c):
-            for _ in range(3):
-                agent.update(rb.sample(cfg.batch_size))
-    for _ in range(repeats):
-        for p, c in precisions.items():
-            with update_precision(c):
-                t = time.perf_counter()
-                for _ in range(10):
-                    agent.update(rb.sample(cfg.batch_size))
-            times[p].append((time.perf_counter() - t) / 10 * 1e3)
-    updates = times[cfg.update_precision]
+    times = precision_update_ms(agent, cfg, lambda: rb.sample(cfg.batch_size), repeats)
     dense = dense_gflops(cfg.torch_threads)
     torch.set_num_threads(threads)
     return {"decision_ms": statistics.median(decisions),
-            "shielded_decision_ms": statistics.median(shielded_ms), "update_ms": statistics.median(updates),
-            "update_float32_ms": statistics.median(times["float32"]),
-            "update_bfloat16_ms": statistics.median(times["bfloat16"]),
+            "shielded_decision_ms": statistics.median(shielded_ms), "update_ms": times[cfg.update_precision],
+            "update_float32_ms": times["float32"], "update_bfloat16_ms": times["bfloat16"],
             "update_batch": float(cfg.batch_size), "update_threads": float(cfg.torch_threads),
             "replay_bytes_per_step": rb.bytes_per_step(), "dense_gflops": dense}

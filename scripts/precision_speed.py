@@ -11,27 +11,15 @@ precisions too, at the profile's two threads.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
-import statistics
-import time
-from dataclasses import replace
 
 import numpy as np
 import torch
 
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import profile_config
-from cranecli.learn.parts import update_precision
-from cranecli.throughput import _replay_for
-
-
-def time_updates(agent, cfg, batches) -> float:
-    """ms per update over `batches`, each update in its own precision context, as the trainer runs it."""
-    t = time.perf_counter()
-    for b in batches:
-        with update_precision(cfg):
-            agent.update(b)
-    return (time.perf_counter() - t) / len(batches) * 1e3
+from cranecli.throughput import _replay_for, precision_update_ms
 
 
 def main() -> None:
@@ -48,14 +36,8 @@ def main() -> None:
         agent = make_agent(cfg, "cpu")
         rb = _replay_for(cfg, agent, np.random.default_rng(0))
         batches = [rb.sample(cfg.batch_size) for _ in range(args.updates)]
-        sides = {p: replace(cfg, update_precision=p) for p in ("float32", "bfloat16")}
-        for c in sides.values():  # warm-up: oneDNN picks its kernels on first use
-            time_updates(agent, c, batches[:2])
-        ms: dict[str, list[float]] = {p: [] for p in sides}
-        for _ in range(args.repeats):
-            for p, c in sides.items():
-                ms[p].append(time_updates(agent, c, batches))
-        f32, bf16 = statistics.median(ms["float32"]), statistics.median(ms["bfloat16"])
+        ms = precision_update_ms(agent, cfg, itertools.cycle(batches).__next__, args.repeats, args.updates)
+        f32, bf16 = ms["float32"], ms["bfloat16"]
         out[algo] = {"float32_ms": round(f32, 1), "bfloat16_ms": round(bf16, 1), "ratio": round(f32 / bf16, 2)}
     print(json.dumps(out))
 

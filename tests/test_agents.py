@@ -254,6 +254,26 @@ def test_the_trainer_updates_at_the_configured_precision(tmp_path):
     assert not torch.is_autocast_enabled("cpu")
 
 
+def test_the_precision_timing_alternates_and_runs_each_side_in_its_precision():
+    from cranecli.throughput import precision_update_ms
+
+    class Recorder:
+        def __init__(self):
+            self.seen = []
+
+        def update(self, batch):
+            self.seen.append((batch, torch.is_autocast_enabled("cpu")))
+
+    agent, cfg, n = Recorder(), small_cfg("hybrid-td3"), iter(range(10**6))
+    ms = precision_update_ms(agent, cfg, lambda: next(n), repeats=2, updates=4)
+    assert set(ms) == {"float32", "bfloat16"} and all(v > 0 for v in ms.values())
+    # 3 warm-up updates per side, then per repeat 4 float32 updates followed by 4 bfloat16 ones
+    modes = [on for _, on in agent.seen]
+    assert modes == [False] * 3 + [True] * 3 + ([False] * 4 + [True] * 4) * 2
+    assert [b for b, _ in agent.seen] == list(range(22))  # a fresh batch for every update
+    assert not torch.is_autocast_enabled("cpu")
+
+
 # ---------------------------------------------------------------------- files
 def _windows(agent, n: int = 6):
     env = make_toy_env(agent.action_mode, max_steps=MAX_STEPS)

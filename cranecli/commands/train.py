@@ -42,72 +42,81 @@ def train_seeds(argv: list[str], run: Path, seeds: list[int], parallel: int, res
     `crane train --seed S --run NAME-sS` makes, torch threads and RNG state included. With
     --resume, a seed whose run has a checkpoint resumes, one stopped before its first checkpoint
     starts again, and the others start."""
-    import subprocess
-
-    base = list(argv)  # the options every seed shares
     run.parent.mkdir(parents=True, exist_ok=True)
-    pending = list(seeds)
-    running: list[tuple[int, subprocess.Popen, object]] = []
-    failed = []
+    children = SeedProcesses(list(argv), run, parallel, resume)
     try:
-        _run_children(base, run, pending, running, failed, parallel, resume)
+        children.run(seeds)
     finally:  # an interrupt (Ctrl-C, or SIGTERM to this process alone) stops the seeds it started
-        _stop_children(running)
-    if failed:
-        raise CraneError(f"the runs of seeds {', '.join(map(str, failed))} failed: see their output "
+        children.stop()
+    if children.failed:
+        raise CraneError(f"the runs of seeds {', '.join(map(str, children.failed))} failed: see their output "
                          f"above or in {run.name}-s<seed>.log, then rerun with --resume")
 
 
-def _run_children(base: list[str], run: Path, pending: list[int], running: list, failed: list[int],
-                  parallel: int, resume: bool) -> None:
-    """Start the pending seeds `parallel` at a time and wait for all; `running` and `failed` are the
-    caller's, so it can stop what is still running when this is interrupted."""
-    import subprocess
-    import time
+class SeedProcesses:
+    """The child `crane train` processes of a several-seed run: started `parallel` at a time,
+    waited for, and stopped together (each child keeps its last checkpoint, as on its own Ctrl-C)."""
 
-    from ..learn.run_folder import never_checkpointed
+    def __init__(self, base: list[str], run: Path, parallel: int, resume: bool) -> None:
+        self.base, self.run_path, self.parallel, self.resume = base, run, parallel, resume
+        self.running: list[tuple[int, object, object]] = []  # (seed, Popen, log file or None)
+        self.failed: list[int] = []
 
-    while pending or running:
-        while pending and len(running) < parallel:
-            s = pending.pop(0)
-            target = run.with_name(f"{run.name}-s{s}")
-            again = resume and ((target / "checkpoints" / "last" / "state.json").is_file()
-                                or never_checkpointed(target))
-            cmd = [sys.executable, "-m", "cranecli.cli", "train", *base, "--seed", str(s),
-                   "--run", str(target), *(["--resume"] if again else [])]
-            log = open(run.with_name(f"{run.name}-s{s}.log"), "a") if parallel > 1 else None
-            console.print(f"seed {s}: {'resuming' if again else 'training'} {target}"
-                          + (f" (output in {log.name})" if log else ""))
-            running.append((s, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT if log else None), log))
-        for item in list(running):
+    def run(self, seeds: list[int]) -> None:
+        import time
+
+        pending = list(seeds)
+        while pending or self.running:
+            while pending and len(self.running) < self.parallel:
+                self._start(pending.pop(0))
+            self._reap()
+            if self.running:
+                time.sleep(0.5)
+
+    def _start(self, s: int) -> None:
+        import subprocess
+
+        from ..learn.run_folder import never_checkpointed
+
+        run = self.run_path
+        target = run.with_name(f"{run.name}-s{s}")
+        again = self.resume and ((target / "checkpoints" / "last" / "state.json").is_file()
+                                 or never_checkpointed(target))
+        cmd = [sys.executable, "-m", "cranecli.cli", "train", *self.base, "--seed", str(s),
+               "--run", str(target), *(["--resume"] if again else [])]
+        log = open(run.with_name(f"{run.name}-s{s}.log"), "a") if self.parallel > 1 else None
+        console.print(f"seed {s}: {'resuming' if again else 'training'} {target}"
+                      + (f" (output in {log.name})" if log else ""))
+        self.running.append((s, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT if log else None), log))
+
+    def _reap(self) -> None:
+        for item in list(self.running):
             s, proc, log = item
             if proc.poll() is None:
                 continue
-            running.remove(item)
+            self.running.remove(item)
             if log:
                 log.close()
             if proc.returncode:
-                failed.append(s)
+                self.failed.append(s)
             console.print(f"seed {s}: {'failed' if proc.returncode else 'done'} (exit {proc.returncode})")
-        if running:
-            time.sleep(0.5)
 
+    def stop(self) -> None:
+        """SIGTERM to every seed still running; SIGKILL to one that has not exited after 60 s."""
+        import subprocess
 
-def _stop_children(running: list) -> None:
-    """SIGTERM to every seed still running (each keeps its last checkpoint, as on its own Ctrl-C)."""
-    import subprocess
-
-    for _, proc, _ in running:
-        if proc.poll() is None:
-            proc.terminate()
-    for _, proc, log in running:
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        if log:
-            log.close()
+        for _, proc, _ in self.running:
+            if proc.poll() is None:
+                proc.terminate()
+        for _, proc, log in self.running:
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            if log:
+                log.close()
+        self.running.clear()
 
 
 def validation_worlds(worlds: Path, eval_worlds: Optional[Path]) -> Optional[Path]:
