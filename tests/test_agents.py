@@ -254,6 +254,35 @@ def test_the_trainer_updates_at_the_configured_precision(tmp_path):
     assert not torch.is_autocast_enabled("cpu")
 
 
+def test_the_default_hybrid_takes_bfloat16_only_on_a_cpu_with_bfloat16_arithmetic(monkeypatch):
+    import cranecli.learn.config as config
+
+    for native in (True, False):
+        monkeypatch.setattr(config, "native_bfloat16", lambda native=native: native)
+        assert profile_config("default").update_precision == ("bfloat16" if native else "float32")
+        assert {profile_config("default", algo=a).update_precision for a in ("td3", "dueling-dqn")} == {"float32"}
+        assert {profile_config(p).update_precision for p in ("smoke", "paper")} == {"float32"}
+        # a setting on the command line wins over the machine's choice, both ways
+        assert profile_config("default", update_precision="float32").update_precision == "float32"
+        assert apply_overrides(profile_config("default"), ["update_precision=float32"]).update_precision == "float32"
+        assert apply_overrides(profile_config("smoke"), ["update_precision=bfloat16"]).update_precision == "bfloat16"
+
+
+def test_the_bfloat16_check_reads_the_cpu_flags(monkeypatch, tmp_path):
+    import builtins
+
+    import cranecli.learn.config as config
+
+    plain = builtins.open
+    for flags, want in (("fpu avx2 avx512f", False), ("fpu avx512f avx512_bf16", True), ("fpu amx_bf16 amx_tile", True)):
+        info = tmp_path / "cpuinfo"
+        info.write_text(f"processor\t: 0\nflags\t\t: {flags}\n\nprocessor\t: 1\nflags\t\t: {flags}\n")
+        monkeypatch.setattr(builtins, "open", lambda f, *a, info=info, **k: plain(info if f == "/proc/cpuinfo" else f, *a, **k))
+        assert config.native_bfloat16() is want
+    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: plain(tmp_path / "missing", *a, **k))
+    assert config.native_bfloat16() is False
+
+
 def test_the_precision_timing_alternates_and_runs_each_side_in_its_precision():
     from cranecli.throughput import precision_update_ms
 

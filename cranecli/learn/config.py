@@ -123,12 +123,12 @@ class TrainConfig:
     landing_explore: bool = False
     torch_threads: int = 2
     # The arithmetic of the training update: "float32", or "bfloat16" (autocast: matmuls, convolutions
-    # and the LSTM's gates in bfloat16, weights, optimiser state, losses and gradient norms in float32;
-    # parts.update_precision). Acting and validation stay float32 either way. In no profile: on an
-    # AVX512_BF16 CPU the update runs about 2x faster (a default run alone 22 min 14 s against 34 min
-    # 21 s), five seeds scored 85.2-94.0% on the suite (89.0% pooled against the default's 86.0%) and
-    # the sixth never learned (7.0%), which no float32 run did (docs/experiments.md, 2026-12-24); those
-    # runs had the actor's output in bfloat16 as well (networks.Float32Output keeps it float32 since).
+    # and the LSTM's gates in bfloat16; weights, optimiser state, losses, gradient norms and the
+    # actor's output layer in float32; parts.update_precision). Acting and validation stay float32
+    # either way. The default profile's hybrid takes bfloat16 where the CPU has it in hardware
+    # (default_precision): there the update runs about 2x faster (a run alone 22 min 14 s against 34
+    # min 21 s) and seven seeds scored 87.4% on the suite against the float32 default's 86.0% over
+    # eight (+1.4 points, p 0.24; worst seed 84.3% against 79.7%; docs/experiments.md, 2026-12-24).
     update_precision: str = "float32"
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps (fixed, and learned by a hold critic), more than two
@@ -182,9 +182,32 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
     if overrides.get("landing") is None:
         cfg = replace(cfg, landing=cfg.algo == "hybrid-td3")
+    if overrides.get("update_precision") is None:
+        cfg = replace(cfg, update_precision=default_precision(profile, cfg.algo))
     if cfg.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}: choose one of {', '.join(ALGOS)}")
     return _sync_max_steps(cfg)
+
+
+def native_bfloat16() -> bool:
+    """Whether this CPU does bfloat16 arithmetic in hardware (AVX512_BF16 or AMX-BF16), where
+    bfloat16 autocast is about twice as fast as float32 instead of slower (Linux: /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def default_precision(profile: str, algo: str) -> str:
+    """The update precision a profile takes when none is set: bfloat16 for the default profile's
+    hybrid where the CPU has bfloat16 in hardware, float32 everywhere else. Measured for the hybrid
+    only (docs/experiments.md, "bfloat16 updates"); the baselines keep the arithmetic they were
+    compared with. A run records the precision it took in its config.json, and resumes with it."""
+    if profile == "default" and algo == "hybrid-td3" and native_bfloat16():
+        return "bfloat16"
+    return "float32"
 
 
 def _sync_max_steps(cfg: TrainConfig) -> TrainConfig:
