@@ -175,6 +175,20 @@ def test_policy_file_holds_the_chosen_weights(tiny_set, tmp_path, which):
     assert set(load_file(str(run / "best" / "policy.safetensors"))) == set(saved)
 
 
+def test_a_bfloat16_run_says_so_records_it_and_resumes_only_with_it(tiny_set, tmp_path):
+    run = tmp_path / "run"
+    res = smoke(tiny_set, run, "--set", "update_precision=bfloat16")
+    assert res.exit_code == 0, res.output
+    assert "training updates in bfloat16" in res.output
+    assert json.loads((run / "config.json").read_text())["config"]["update_precision"] == "bfloat16"
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    res = smoke(tiny_set, run, "--resume", "--epochs", "3", "--set", "update_precision=float32")
+    assert res.exit_code != 0 and "update_precision" in res.output and "Traceback" not in res.output
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    plain = smoke(tiny_set, tmp_path / "plain")
+    assert plain.exit_code == 0 and "training updates in" not in plain.output
+
+
 def test_old_configs_read_as_online_weights_and_bad_values_are_refused():
     from cranecli.learn.config import TrainConfig, apply_overrides, validate
     old = profile_config("default").to_dict()

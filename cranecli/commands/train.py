@@ -252,6 +252,9 @@ def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: 
     trainer = prepare_run(cfg, run_dir, worlds, ev, resume, force, " ".join(["crane", *sys.argv[1:]]),
                           on_episode=on_episode, expect=expect)
     state["trainer"] = trainer
+    if trainer.cfg.update_precision != "float32":  # the default profile picks it by the CPU: say so
+        note(f"training updates in {trainer.cfg.update_precision} autocast (update_precision; "
+             "--set update_precision=float32 on a new run for float32)")
     with progress:
         state["task"] = progress.add_task("train", total=trainer.cfg.total_episodes,
                                           completed=trainer.state.episode, epoch=trainer.state.epoch,

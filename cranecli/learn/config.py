@@ -190,8 +190,9 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
 
 
 def native_bfloat16() -> bool:
-    """Whether this CPU does bfloat16 arithmetic in hardware (AVX512_BF16 or AMX-BF16), where
-    bfloat16 autocast is about twice as fast as float32 instead of slower (Linux: /proc/cpuinfo)."""
+    """Whether this CPU does bfloat16 arithmetic in hardware (AVX512_BF16 or AMX-BF16; Linux:
+    /proc/cpuinfo). There bfloat16 autocast ran the update about twice as fast as float32
+    (docs/update-speed.md); without them oneDNN has to convert every operand."""
     try:
         with open("/proc/cpuinfo") as f:
             flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
