@@ -126,9 +126,9 @@ class TrainConfig:
     # and the LSTM's gates in bfloat16; weights, optimiser state, losses, gradient norms and the
     # actor's output layer in float32; parts.update_precision). Acting and validation stay float32
     # either way. The default profile's hybrid takes bfloat16 where the CPU has it in hardware
-    # (default_precision): there the update runs about 2x faster (a run alone 22 min 14 s against 34
-    # min 21 s) and seven seeds scored 87.4% on the suite against the float32 default's 86.0% over
-    # eight (+1.4 points, p 0.24; worst seed 84.3% against 79.7%; docs/experiments.md, 2026-12-24).
+    # (default_precision): there the update runs about 2x faster (a run alone 18 min 15 s against 34
+    # min 21 s) and eight trainings scored 87.8% on the suite against the float32 default's 86.0%
+    # over eight (+1.8 points, p 0.0033; worst 84.3% against 79.7%; docs/experiments.md, 2026-12-24).
     update_precision: str = "float32"
     # Uniform speeds on epsilon steps, a penalty on the actor's pre-tanh activation, the shield as a
     # teacher, each decision held for several steps (fixed, and learned by a hold critic), more than two
