@@ -149,7 +149,7 @@ def train(
     her: str = typer.Option("priority", help="Hindsight relabelling: priority (the paper's schedule: near goals "
                             "first, farther after 10 epochs; trained the best policy here), near (goals within 15 "
                             "steps), future or none."),
-    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU, 22-35 min; bfloat16 updates for hybrid-td3 where the CPU has bfloat16 arithmetic) or paper (GPU)."),
+    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU, 18-35 min alone; bfloat16 updates for hybrid-td3 where the CPU has bfloat16 arithmetic) or paper (GPU)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),
     seed: int = typer.Option(0, min=0, help="Seed of everything random in the run."),
