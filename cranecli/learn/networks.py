@@ -226,6 +226,8 @@ class Encoder(nn.Module):
 def mlp(sizes: list[int], out_act: nn.Module | None = None, float32_output: bool = False) -> nn.Sequential:
     """Linear layers with ReLU between them; with `float32_output` the last layer and `out_act` run
     in float32 under autocast (Float32Output)."""
+    if float32_output and out_act is None:
+        raise ValueError("float32_output needs an out_act: Float32Output runs the last layer and its activation")
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
