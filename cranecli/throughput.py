@@ -90,7 +90,9 @@ def restore_cores(old: set[int] | None) -> None:
         os.sched_setaffinity(0, old)
 
 
-def _replay_for(cfg, agent, rng: np.random.Generator) -> EpisodeReplay:
+def synthetic_replay(cfg, agent, rng: np.random.Generator) -> EpisodeReplay:
+    """A replay of 20 random 100-step episodes shaped for `cfg` and `agent`: what the update benchmarks
+    sample from (the update's cost does not depend on what the transitions hold)."""
     env = cfg.env
     n = env.lidar.rows * env.lidar.columns
     rb = EpisodeReplay(20_000, n, env.state_dim, agent.action_dim, cfg.net.history, cfg.her, cfg.gamma, cfg.n_step,
@@ -153,7 +155,7 @@ def bench_learn(repeats: int = 3, algo: str = "hybrid-td3", pinned=None) -> dict
     rng = np.random.default_rng(0)
     threads = torch.get_num_threads()
     agent = make_agent(cfg, "cpu")
-    rb = _replay_for(cfg, agent, rng)
+    rb = synthetic_replay(cfg, agent, rng)
     H, n = cfg.net.history, cfg.env.lidar.rows * cfg.env.lidar.columns
     win = (rng.random((H, n)).astype(np.float32), rng.random((H, cfg.env.state_dim)).astype(np.float32),
            np.tile([1.0, 20.0, 5.0], (H, 1)).astype(np.float32), np.array([2.0, 30.0, 3.0], np.float32))

@@ -19,7 +19,7 @@ import torch
 
 from cranecli.learn.agents import make_agent
 from cranecli.learn.config import profile_config
-from cranecli.throughput import _replay_for, precision_update_ms
+from cranecli.throughput import synthetic_replay, precision_update_ms
 
 
 def main() -> None:
@@ -34,7 +34,7 @@ def main() -> None:
     for algo in args.algos.split(","):
         cfg = profile_config("default", algo=algo)
         agent = make_agent(cfg, "cpu")
-        rb = _replay_for(cfg, agent, np.random.default_rng(0))
+        rb = synthetic_replay(cfg, agent, np.random.default_rng(0))
         batches = [rb.sample(cfg.batch_size) for _ in range(args.updates)]
         ms = precision_update_ms(agent, cfg, itertools.cycle(batches).__next__, args.repeats, args.updates)
         f32, bf16 = ms["float32"], ms["bfloat16"]

@@ -51,7 +51,9 @@ def setup(pkg: str, algo: str):
     torch.manual_seed(0)
     agent = agents.make_agent(cfg, "cpu")
     rng = np.random.default_rng(0)
-    replay = bench._replay_for(cfg, agent, rng)
+    # the builder's name since 2026-12-24; older trees call it _replay_for
+    make_replay = getattr(bench, "synthetic_replay", None) or bench._replay_for
+    replay = make_replay(cfg, agent, rng)
     H, n = cfg.net.history, cfg.env.lidar.rows * cfg.env.lidar.columns
     # Decisions slide over these scans one new scan at a time, as in an episode (and `crane bench`).
     win = (rng.random((200 + H, n)).astype(np.float32), rng.random((H, 6)).astype(np.float32),

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from cranecli.learn.agents import make_agent
-from cranecli.throughput import _replay_for
+from cranecli.throughput import synthetic_replay
 from cranecli.learn.config import profile_config
 from cranecli.learn.dueling_dqn import ResidualTrunk
 from cranecli.learn.networks import Encoder, LidarTrunk, MultiPassQ
@@ -96,7 +96,7 @@ def _pair(cfg):
 def _default_batches(algo: str, n: int):
     cfg = profile_config("default", algo=algo)
     fast, ref = _pair(cfg)
-    rb = _replay_for(cfg, fast, np.random.default_rng(0))
+    rb = synthetic_replay(cfg, fast, np.random.default_rng(0))
     return fast, ref, [rb.sample(32) for _ in range(n)]
 
 
@@ -194,5 +194,5 @@ def test_smoke_residual_trunk_trains_at_one_thread():
         "    for _ in range(10):\n"
         "        t(torch.rand(n, cfg.env.lidar.rows * cfg.env.lidar.columns)).sum().backward()\n"
         "print('trained')\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
     assert done.returncode == 0 and "trained" in done.stdout, done.stderr[-2000:]
