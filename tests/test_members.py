@@ -13,7 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from cranecli.cli import app
-from cranecli.learn.config import profile_config, validate
+from cranecli.learn.config import apply_overrides, profile_config, validate
 from cranecli.learn.ensemble import EnsemblePlanner
 from cranecli.learn.policy import PolicyFileError, load_agent, load_policy
 from cranecli.learn.run_folder import prepare_run
@@ -98,6 +98,20 @@ def test_one_member_is_the_plain_policy(tiny_set, tmp_path):
     assert not (run / "members").exists()
     assert "members" not in json.loads((run / "policy.json").read_text())
     assert not isinstance(load_policy(run), EnsemblePlanner)
+
+
+def test_the_default_hybrid_keeps_its_last_three_epochs_and_nothing_else_does():
+    assert profile_config("default").policy_members == 3
+    assert profile_config("default").epochs == 44
+    for algo in ("td3", "dueling-dqn"):
+        cfg = profile_config("default", algo=algo)
+        assert cfg.policy_members == 1
+        validate(cfg)  # the baselines' default stays valid: no ensemble forced on them
+    assert {profile_config(p).policy_members for p in ("smoke", "paper")} == {1}
+    # a setting wins over the profile's choice, both ways
+    assert profile_config("default", policy_members=1).policy_members == 1
+    assert apply_overrides(profile_config("default"), ["policy_members=1"]).policy_members == 1
+    assert apply_overrides(profile_config("smoke"), ["policy_members=2"]).policy_members == 2
 
 
 def test_members_are_refused_for_agents_without_twin_critics():

@@ -65,9 +65,12 @@ class TrainConfig:
     profile: str = "default"
     seed: int = 0
     device: str = "cpu"
-    # 32 against 24 (collision penalty 20, 1-step goal scale): suite 81.6% against 78.4% on three seeds,
-    # every seed higher (docs/experiments.md, commit fcce1ad); 28 min 43 s alone on 2 cores.
-    epochs: int = 32
+    # 44 against 32 (bfloat16 updates, eight seeds resumed from their 32-epoch checkpoints): suite 88.2%
+    # against 87.8% for the last epoch's policy alone, every seed at 86.2% or above (32: 84.3%), and the
+    # ensemble of the last three epochs (policy_members) 3 points above the 32-epoch policies
+    # (docs/experiments.md, "44 epochs and the last three as one ensemble", 2026-12-24). 24 -> 32 had
+    # raised three float32 seeds by 3.2 points (commit fcce1ad).
+    epochs: int = 44
     episodes_per_epoch: int = 25
     max_steps: int = 150
     batch_size: int = 128
@@ -105,7 +108,9 @@ class TrainConfig:
     # The saved policy as one ensemble of the last N epochs' policies (each epoch end's policy_weights,
     # kept in members/): the operation and speeds with the best worst greedy value over the members
     # (cranecli/learn/ensemble.py; hybrid-td3 only). 1: the last epoch's policy alone. The epoch-end
-    # validation scores each epoch's own policy.
+    # validation scores each epoch's own policy. The default profile's hybrid takes 3 (profile_config):
+    # eight seeds at 44 epochs, the ensemble of epochs 42-44 scored 90.3% on the suite against 88.2% for
+    # the last epoch's policy alone (+2.1 [+0.2, +4.0] over lifts and seeds, p 5e-07), worst seed 88.2%.
     policy_members: int = 1
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
@@ -182,6 +187,8 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
     if overrides.get("landing") is None:
         cfg = replace(cfg, landing=cfg.algo == "hybrid-td3")
+    if overrides.get("policy_members") is None:
+        cfg = replace(cfg, policy_members=3 if profile == "default" and cfg.algo == "hybrid-td3" else 1)
     if overrides.get("update_precision") is None:
         cfg = replace(cfg, update_precision=default_precision(profile, cfg.algo))
     if cfg.algo not in ALGOS:
