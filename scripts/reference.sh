@@ -48,6 +48,8 @@ copy_run() {  # source run folder, destination
   for f in config.json policy.safetensors policy.json metrics.parquet evals.parquet; do
     [ -f "$src/$f" ] && cp "$src/$f" "$dst/"
   done
+  # a policy.json that names members/ (policy_members > 1) is an ensemble: its members travel with it
+  [ -f "$dst/policy.json" ] && [ -d "$src/members" ] && cp -r "$src/members" "$dst/"
   for ev in eval eval-shield; do
     [ -d "$src/$ev" ] && mkdir -p "$dst/$ev" && cp "$src/$ev"/{summary.json,trials.parquet,paths.parquet} "$dst/$ev/"
   done

@@ -154,6 +154,21 @@ def test_set_overrides_reach_the_run_config(tiny_set, tmp_path):
     assert cfg["epochs"] == 3 and cfg["her"]["near_window"] == 5
 
 
+def test_a_resume_grows_the_budget_only_when_epochs_is_named(tiny_set, tmp_path):
+    """A run started with a smaller budget than its profile's (as a run of an older, smaller default is)
+    resumes to its own budget under the command that started it; --epochs extends it."""
+    run = tmp_path / "short"
+    assert smoke(tiny_set, run, "--epochs", "1").exit_code == 0
+    res = smoke(tiny_set, run, "--resume")  # the smoke profile has 2 epochs
+    assert res.exit_code == 0, res.output
+    assert json.loads((run / "config.json").read_text())["config"]["epochs"] == 1
+    assert len(pq.read_table(run / "evals.parquet")) == 1
+    res = smoke(tiny_set, run, "--resume", "--epochs", "2")
+    assert res.exit_code == 0, res.output
+    assert json.loads((run / "config.json").read_text())["config"]["epochs"] == 2
+    assert len(pq.read_table(run / "evals.parquet")) == 2
+
+
 @pytest.mark.parametrize("which", ["target", "online"])
 def test_policy_file_holds_the_chosen_weights(tiny_set, tmp_path, which):
     """Profiles write the target (Polyak-averaged) networks as the policy; `online` the stepped ones.

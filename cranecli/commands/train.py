@@ -149,7 +149,7 @@ def train(
     her: str = typer.Option("priority", help="Hindsight relabelling: priority (the paper's schedule: near goals "
                             "first, farther after 10 epochs; trained the best policy here), near (goals within 15 "
                             "steps), future or none."),
-    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU, 18-35 min alone; bfloat16 updates for hybrid-td3 where the CPU has bfloat16 arithmetic) or paper (GPU)."),
+    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU: 44 epochs, 17 min alone for hybrid-td3 with the bfloat16 updates it takes where the CPU has bfloat16 arithmetic, float32 updates about twice as slow; its policy is the ensemble of the last 3 epochs) or paper (GPU)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),
     seed: int = typer.Option(0, min=0, help="Seed of everything random in the run."),
@@ -162,7 +162,7 @@ def train(
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: the profile's; paper = cuda)."),
     threads: Optional[int] = typer.Option(None, min=1, help="Torch threads for updates (default: the profile's)."),
     run: Optional[Path] = typer.Option(None, help="Run folder (default runs/<algo>-<her>-s<seed>)."),
-    resume: bool = typer.Option(False, help="Continue the run in --run from its last checkpoint. Options and --set values named must equal the run's saved config (only --epochs may grow), so the command that started a run resumes it."),
+    resume: bool = typer.Option(False, help="Continue the run in --run from its last checkpoint. Options and --set values named must equal the run's saved config (only --epochs may grow, and only when named), so the command that started a run resumes it."),
     force: bool = typer.Option(False, help="Start over in a --run folder that already holds a run."),
     set_: Optional[list[str]] = typer.Option(
         None, "--set", help="Any config setting as KEY=VALUE, dotted, repeatable (e.g. "
@@ -210,7 +210,8 @@ def train(
     with folder_lock(run_dir, " ".join(["crane", *sys.argv[1:]])) as lock:
         if lock.stale:
             note(f"took over a stale lock: {lock.stale}")
-        _train_locked(cfg, run_dir, worlds, ev, resume, force, explicit_settings(ctx, cfg, set_ or []))
+        budget_named = epochs is not None  # a --set epochs= must equal the saved budget (explicit_settings)
+        _train_locked(cfg, run_dir, worlds, ev, resume, force, explicit_settings(ctx, cfg, set_ or []), budget_named)
 
 
 def explicit_settings(ctx: typer.Context, cfg, set_items: list[str]) -> dict:
@@ -233,7 +234,7 @@ def explicit_settings(ctx: typer.Context, cfg, set_items: list[str]) -> dict:
 
 
 def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: bool, force: bool,
-                  expect: dict) -> None:
+                  expect: dict, grow_epochs: bool) -> None:
     from ..learn.run_folder import prepare_run, run_training
 
     progress = Progress(TextColumn("[bold]epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
@@ -250,7 +251,7 @@ def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: 
                         eval="-" if last_eval is None else f"{last_eval:.2f}")
 
     trainer = prepare_run(cfg, run_dir, worlds, ev, resume, force, " ".join(["crane", *sys.argv[1:]]),
-                          on_episode=on_episode, expect=expect)
+                          on_episode=on_episode, expect=expect, grow_epochs=grow_epochs)
     state["trainer"] = trainer
     if trainer.cfg.update_precision != "float32":  # the default profile picks it by the CPU: say so
         note(f"training updates in {trainer.cfg.update_precision} autocast (update_precision; "

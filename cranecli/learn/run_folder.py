@@ -28,11 +28,13 @@ def never_checkpointed(run_dir: Path) -> bool:
 def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds: Path | None,
                 resume: bool, force: bool, command: str,
                 on_episode: Callable[[dict[str, Any]], None] | None = None,
-                expect: dict[str, Any] | None = None) -> Trainer:
+                expect: dict[str, Any] | None = None, grow_epochs: bool = True) -> Trainer:
     """A Trainer ready to `run()`: fresh (config written) or restored from the last checkpoint.
 
     `expect`: settings the user named explicitly (dotted names); a resume refuses a run whose saved
-    config differs in any of them. The caller holds the run folder's lock (artifacts.folder_lock)."""
+    config differs in any of them. `grow_epochs`: a resume extends the run to `cfg.epochs` where that is
+    more than it has (the CLI passes False unless the budget was named: a profile's budget that grew
+    since a run started does not extend it). The caller holds the run folder's lock (artifacts.folder_lock)."""
     check_run_dir(run_dir)
     train_set = load_set(train_worlds)
     eval_set = load_set(eval_worlds) if eval_worlds is not None else None
@@ -40,7 +42,7 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds
         clear_run(run_dir)  # killed before its first checkpoint: nothing to keep, it starts again
         resume = False
     if resume:
-        cfg = _resume_config(cfg, run_dir, train_set, eval_set, expect or {})
+        cfg = _resume_config(cfg, run_dir, train_set, eval_set, expect or {}, grow_epochs)
     elif run_dir.exists() and any(p.name != LOCK_FILE for p in run_dir.iterdir()):
         if not force:
             raise CraneError(f"run folder {run_dir} already holds a run: pass --resume to continue it "
@@ -98,7 +100,8 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     return meta
 
 
-def _resume_config(cfg: TrainConfig, run_dir: Path, train_set, eval_set, expect: dict[str, Any]) -> TrainConfig:
+def _resume_config(cfg: TrainConfig, run_dir: Path, train_set, eval_set, expect: dict[str, Any],
+                   grow_epochs: bool) -> TrainConfig:
     """The saved config, after checking the checkpoint, config.json, the world sets and `expect`."""
     last = run_dir / "checkpoints" / "last"
     if run_dir.is_dir():
@@ -127,8 +130,8 @@ def _resume_config(cfg: TrainConfig, run_dir: Path, train_set, eval_set, expect:
             raise CraneError(f"{flag} {ws.path} is not the world set this run was trained with (digest "
                              f"{ws.digest}, the run recorded {rec.get('digest')} from {rec.get('path')}): "
                              f"pass {flag} {rec.get('path')}")
-    # The saved config rules; only the budget may grow (more epochs) on resume.
-    return replace(saved, epochs=cfg.epochs) if cfg.epochs > saved.epochs else saved
+    # The saved config rules; only the budget may grow (more epochs) on resume, when asked to.
+    return replace(saved, epochs=cfg.epochs) if grow_epochs and cfg.epochs > saved.epochs else saved
 
 
 def _get(cfg: Any, dotted: str) -> Any:
