@@ -65,9 +65,9 @@ class TrainConfig:
     profile: str = "default"
     seed: int = 0
     device: str = "cpu"
-    # 44 against 32 (bfloat16 updates, eight seeds resumed from their 32-epoch checkpoints): suite 88.2%
-    # against 87.8% for the last epoch's policy alone, every seed at 86.2% or above (32: 84.3%), and the
-    # ensemble of the last three epochs (policy_members) 3 points above the 32-epoch policies
+    # 44 against 32 (bfloat16 updates, eight seeds resumed from their 32-epoch checkpoints): the last
+    # epoch's policy alone 88.2% on the suite against 87.8%, every seed at 86.2% or above (32: 84.3%), and
+    # the ensemble of the last three epochs (policy_members) 2.5 points above the 32-epoch policies
     # (docs/experiments.md, "44 epochs and the last three as one ensemble", 2026-12-24). 24 -> 32 had
     # raised three float32 seeds by 3.2 points (commit fcce1ad).
     epochs: int = 44
