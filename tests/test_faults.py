@@ -667,7 +667,9 @@ def test_sigint_and_sigterm_end_with_one_line_and_keep_earlier_artifacts(ws, sta
         time.sleep(0.3)
     time.sleep(1.0)
     proc.send_signal(sig)
-    out, err = proc.communicate(timeout=60)
+    # An interrupted evaluation lets each worker finish the trial it holds (the pool shuts down with
+    # wait=True): on a machine loaded by trainings that took over 60 s once (CI beside two of them).
+    out, err = proc.communicate(timeout=240)
     assert proc.returncode != 0
     assert "Traceback" not in err, err
     # pybullet's C library prints its build date on import; it is not crane's to silence
