@@ -110,7 +110,8 @@ class TrainConfig:
     # (cranecli/learn/ensemble.py; hybrid-td3 only). 1: the last epoch's policy alone. The epoch-end
     # validation scores each epoch's own policy. The default profile's hybrid takes 3 (profile_config):
     # eight seeds at 44 epochs, the ensemble of epochs 42-44 scored 90.3% on the suite against 88.2% for
-    # the last epoch's policy alone (+2.1 [+0.2, +4.0] over lifts and seeds, p 5e-07), worst seed 88.2%.
+    # the last epoch's policy alone (+2.1 [+0.2, +4.0] over lifts and seeds, p 5e-07), worst seed 88.2%;
+    # with three fresh seeds of this default (89.3%, 79.3%, 88.7%) eleven trainings pool to 89.1%.
     policy_members: int = 1
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
