@@ -186,12 +186,11 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     if her.strategy not in HER_STRATEGIES:
         raise ValueError(f"unknown HER strategy {her.strategy!r}: choose one of {', '.join(HER_STRATEGIES)}")
     cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
-    if overrides.get("landing") is None:
-        cfg = replace(cfg, landing=cfg.algo == "hybrid-td3")
-    if overrides.get("policy_members") is None:
-        cfg = replace(cfg, policy_members=3 if profile == "default" and cfg.algo == "hybrid-td3" else 1)
-    if overrides.get("update_precision") is None:
-        cfg = replace(cfg, update_precision=default_precision(profile, cfg.algo))
+    # Settings the profile derives from the algorithm (and the CPU), where no override names them.
+    hybrid = cfg.algo == "hybrid-td3"
+    derived = {"landing": hybrid, "policy_members": 3 if profile == "default" and hybrid else 1,
+               "update_precision": default_precision(profile, cfg.algo)}
+    cfg = replace(cfg, **{k: v for k, v in derived.items() if overrides.get(k) is None})
     if cfg.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}: choose one of {', '.join(ALGOS)}")
     return _sync_max_steps(cfg)
