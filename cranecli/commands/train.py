@@ -149,7 +149,7 @@ def train(
     her: str = typer.Option("priority", help="Hindsight relabelling: priority (the paper's schedule: near goals "
                             "first, farther after 10 epochs; trained the best policy here), near (goals within 15 "
                             "steps), future or none."),
-    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU: 44 epochs, 17 min alone for hybrid-td3 with the bfloat16 updates it takes where the CPU has bfloat16 arithmetic, float32 updates about twice as slow; its policy is the ensemble of the last 3 epochs) or paper (GPU)."),
+    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU: 44 epochs, 17 min alone for hybrid-td3 with the bfloat16 updates it takes where the CPU has bfloat16 arithmetic, float32 updates about twice as slow; its policy is the ensemble of the last 3 epochs; a run whose validation success averages below 0.5 over epochs 10-15 starts over once as a new seed, the first attempt kept in RUN/attempts/) or paper (GPU)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),
     seed: int = typer.Option(0, min=0, help="Seed of everything random in the run."),
@@ -250,8 +250,14 @@ def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: 
         progress.update(state["task"], completed=t.state.episode, epoch=row["epoch"], success=f"{succ:.2f}",
                         eval="-" if last_eval is None else f"{last_eval:.2f}")
 
+    def on_restart(record: dict) -> None:
+        first, last = record["window"]
+        note(f"validation success {record['validation_mean']:.2f} over epochs {first}-{last}, below "
+             f"restart_below={record['restart_below']}: the run starts over as seed {record['next_seed']} "
+             f"(the abandoned attempt is kept in {run_dir / 'attempts' / ('seed-' + str(record['seed']))})")
+
     trainer = prepare_run(cfg, run_dir, worlds, ev, resume, force, " ".join(["crane", *sys.argv[1:]]),
-                          on_episode=on_episode, expect=expect, grow_epochs=grow_epochs)
+                          on_episode=on_episode, expect=expect, grow_epochs=grow_epochs, on_restart=on_restart)
     state["trainer"] = trainer
     if trainer.cfg.update_precision != "float32":  # the default profile picks it by the CPU: say so
         note(f"training updates in {trainer.cfg.update_precision} autocast (update_precision; "

@@ -13,6 +13,8 @@ import os
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, ClassVar
 
+import numpy as np
+
 from ..world.config import EnvConfig, RetiredSetting, from_dict, to_dict
 
 ALGOS = ("hybrid-td3", "td3", "dueling-dqn")
@@ -127,6 +129,18 @@ class TrainConfig:
     # the pooled interval spans 0 (docs/experiments.md, 2026-12-21). With n_step=5 and policy_members=3
     # on top, three seeds reached 84.4% (one seed 76.7%): the gains of the two do not add (2026-12-22).
     landing_explore: bool = False
+    # The restart rule: a training whose validation success averaged over epochs restart_epochs
+    # (inclusive) is below restart_below starts over, at the end of the window's last epoch, as the
+    # seed restart_seed(seed, k) (a fresh run of that seed in every respect), at most max_restarts
+    # times; the abandoned attempt's tables and policies move to attempts/seed-S/. 0 turns it off
+    # (where an old config is read); so does a budget that ends within the window. The default
+    # profile's hybrid takes 0.5 (profile_config), chosen on validation: of 42 earlier trainings of the
+    # default and its variants (runs/explore: bf16*, default-*, landexp*, n5*) the six below 0.5 at
+    # epochs 10-15 ended at 0.04-0.85 validation over their last 5 epochs (median 0.69), the other 36
+    # at 0.78 or above.
+    restart_below: float = 0.0
+    restart_epochs: tuple[int, int] = (10, 15)
+    max_restarts: int = 1
     torch_threads: int = 2
     # The arithmetic of the training update: "float32", or "bfloat16" (autocast: matmuls, convolutions
     # and the LSTM's gates in bfloat16; weights, optimiser state, losses, gradient norms and the
@@ -188,12 +202,22 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     cfg = replace(base, her=her, **{k: v for k, v in overrides.items() if v is not None})
     # Settings the profile derives from the algorithm (and the CPU), where no override names them.
     hybrid = cfg.algo == "hybrid-td3"
-    derived = {"landing": hybrid, "policy_members": 3 if profile == "default" and hybrid else 1,
+    default_hybrid = profile == "default" and hybrid
+    derived = {"landing": hybrid, "policy_members": 3 if default_hybrid else 1,
+               "restart_below": 0.5 if default_hybrid else 0.0,
                "update_precision": default_precision(profile, cfg.algo)}
     cfg = replace(cfg, **{k: v for k, v in derived.items() if overrides.get(k) is None})
     if cfg.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}: choose one of {', '.join(ALGOS)}")
     return _sync_max_steps(cfg)
+
+
+def restart_seed(seed: int, attempt: int) -> int:
+    """The seed a run trains with after `attempt` restarts (0: its own): a fixed function of both, so
+    a restarted run is reproducible and its attempt can be trained alone with `--seed` of this value."""
+    if attempt == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
 def native_bfloat16() -> bool:
@@ -324,7 +348,8 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
-    "policy_members": Range(1, 64), "landing": ANY, "landing_explore": ANY, "torch_threads": Range(1, 1024),
+    "policy_members": Range(1, 64), "restart_below": UNIT, "restart_epochs": Range(0, MAX_EPISODES),
+    "max_restarts": Range(0, 100), "landing": ANY, "landing_explore": ANY, "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
     "net.goal_scales": Range(0, 1e6, lo_open=True),
@@ -461,6 +486,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (cfg.policy_members == 1 or cfg.algo == "hybrid-td3",
          "policy_members above 1 (the last epochs' policies as one ensemble) is for hybrid-td3: its rule "
          "reads the twin critics"),
+        (len(cfg.restart_epochs) == 2 and cfg.restart_epochs[0] <= cfg.restart_epochs[1],
+         "restart_epochs must be [first, last] with first <= last: the validation epochs the restart rule "
+         "averages"),
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
         (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),

@@ -28,7 +28,8 @@ def never_checkpointed(run_dir: Path) -> bool:
 def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds: Path | None,
                 resume: bool, force: bool, command: str,
                 on_episode: Callable[[dict[str, Any]], None] | None = None,
-                expect: dict[str, Any] | None = None, grow_epochs: bool = True) -> Trainer:
+                expect: dict[str, Any] | None = None, grow_epochs: bool = True,
+                on_restart: Callable[[dict[str, Any]], None] | None = None) -> Trainer:
     """A Trainer ready to `run()`: fresh (config written) or restored from the last checkpoint.
 
     `expect`: settings the user named explicitly (dotted names); a resume refuses a run whose saved
@@ -59,7 +60,7 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds
             "eval_worlds": ({"path": str(eval_worlds), "digest": eval_set.digest} if eval_set else None)}
     try:
         trainer = Trainer(cfg, run_dir, train_set, eval_set, device=cfg.device, extra_meta=meta,
-                          on_episode=on_episode)
+                          on_episode=on_episode, on_restart=on_restart)
     except (RuntimeError, ValueError, MemoryError) as e:
         raise CraneError(f"the config cannot build its agent ({type(e).__name__}: {e}): check the --set values") from None
     if resume:

@@ -15,6 +15,8 @@ The run folder describes itself (rl-baselines3-zoo style):
   best/               the policy of the best epoch evaluation
   members/eNNN/       with policy_members N > 1: the last N epochs' policies, which policy.json names
                       as its members (one ensemble, cranecli/learn/ensemble.py)
+  attempts/seed-S/    with the restart rule (TrainConfig.restart_below): an attempt that started over,
+                      its tables, policies and attempt.json (seed, window, validation mean)
   checkpoints/last/   what --resume needs
 """
 
@@ -42,7 +44,7 @@ from ..world.reward import is_success, reward as reward_fn
 from ..world.tasks import GeneratedTasks, StoredTasks
 from .agents import make_agent
 from .parts import linear_schedule, update_precision
-from .config import TrainConfig
+from .config import TrainConfig, restart_seed
 from .history import History
 from .policy import load_agent, policy_weights, save_policy
 from .replay import Episode, EpisodeReplay
@@ -131,6 +133,8 @@ class TrainState:
     best_eval: float = -1.0
     metrics: list[dict[str, Any]] = field(default_factory=list)
     evals: list[dict[str, Any]] = field(default_factory=list)
+    attempt: int = 0  # restarts so far (restart rule); the learner's seed is restart_seed(seed, attempt)
+    restarts: list[dict[str, Any]] = field(default_factory=list)  # one attempt.json record per restart
 
 
 class Trainer:
@@ -138,14 +142,32 @@ class Trainer:
                  eval_worlds: Any | None = None, device: str = "cpu",
                  extra_meta: dict[str, Any] | None = None,
                  on_episode: Callable[[dict[str, Any]], None] | None = None,
-                 env: TowerCraneEnv | None = None, eval_env: TowerCraneEnv | None = None):
+                 env: TowerCraneEnv | None = None, eval_env: TowerCraneEnv | None = None,
+                 on_restart: Callable[[dict[str, Any]], None] | None = None):
         """Train on `train_worlds` (a world set path or WorldSet), or on a ready `env` (any
-        TowerCraneEnv, e.g. the toy one of the tests); held-out evaluation on `eval_worlds` / `eval_env`."""
+        TowerCraneEnv, e.g. the toy one of the tests); held-out evaluation on `eval_worlds` / `eval_env`.
+        `on_restart` receives the attempt.json record when the restart rule starts the run over."""
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.device = torch.device(device)
         torch.set_num_threads(cfg.torch_threads)
-        torch.manual_seed(cfg.seed)
-        self.rng = np.random.default_rng(cfg.seed)
+        self._build_learner(cfg.seed)
+        mode = self.agent.action_mode
+        self.env = env or TowerCraneEnv(GeneratedTasks.over(train_worlds), action_mode=mode, config=cfg.env)
+        if eval_env is None and eval_worlds is not None:
+            eval_env = TowerCraneEnv(StoredTasks.of_set(eval_worlds), action_mode=mode, config=cfg.env)
+        self.eval_env = eval_env
+        self.state = TrainState()
+        self.extra_meta = extra_meta or {}
+        self.on_episode = on_episode
+        self.on_restart = on_restart
+        self.eval_plan = self._eval_plan()
+        self.last_update_s = 0.0
+
+    def _build_learner(self, seed: int) -> None:
+        """Everything a seed decides: the RNGs, the agent (and its policy copy), the replay, the history."""
+        cfg = self.cfg
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
         self.agent = make_agent(cfg, self.device)
         # With cfg.policy_weights == "target" the policy (file and held-out evaluation) is a second
         # agent holding the target networks' weights; built under a forked RNG so that the
@@ -154,11 +176,6 @@ class Trainer:
         if cfg.policy_weights != "online":
             with torch.random.fork_rng(devices=[]):
                 self.policy_agent = make_agent(cfg, self.device)
-        mode = self.agent.action_mode
-        self.env = env or TowerCraneEnv(GeneratedTasks.over(train_worlds), action_mode=mode, config=cfg.env)
-        if eval_env is None and eval_worlds is not None:
-            eval_env = TowerCraneEnv(StoredTasks.of_set(eval_worlds), action_mode=mode, config=cfg.env)
-        self.eval_env = eval_env
         n_lid = cfg.env.lidar.rows * cfg.env.lidar.columns
         self.history = History(cfg.net.history, n_lid)
         rcfg, crane = cfg.env.reward, cfg.env.crane
@@ -166,19 +183,15 @@ class Trainer:
             cfg.buffer_steps, n_lid, cfg.env.state_dim, self.agent.action_dim, cfg.net.history, cfg.her, cfg.gamma,
             cfg.n_step,
             reward_fn=lambda a, g, p, c, cost: reward_fn(a, g, p, c, cost, rcfg, crane),
-            success_fn=lambda a, g: is_success(a, g, rcfg), seed=cfg.seed + 1)
-        self.state = TrainState()
-        self.extra_meta = extra_meta or {}
-        self.on_episode = on_episode
-        self.eval_plan = self._eval_plan()
-        self.last_update_s = 0.0
+            success_fn=lambda a, g: is_success(a, g, rcfg), seed=seed + 1)
 
     # ------------------------------------------------------------------ the loop
     def run(self, stop_after_episodes: int | None = None) -> TrainState:
         """Train until the profile's episodes are done (or `stop_after_episodes` more, for tests)."""
-        cfg, st = self.cfg, self.state
+        cfg = self.cfg
         done_here = 0
-        while st.episode < cfg.total_episodes:
+        while self.state.episode < cfg.total_episodes:
+            st = self.state  # a restart (at an epoch end) replaces it
             t0 = time.perf_counter()
             res = self._collect()
             collect_s = time.perf_counter() - t0
@@ -201,9 +214,9 @@ class Trainer:
                 self.on_episode(row)
             if stop_after_episodes is not None and done_here >= stop_after_episodes:
                 break
-        if st.episode >= cfg.total_episodes:
+        if self.state.episode >= cfg.total_episodes:
             self._finish()
-        return st
+        return self.state
 
     def epsilon(self) -> float:
         c = self.cfg
@@ -304,13 +317,63 @@ class Trainer:
         st.epoch = epoch + 1
         if ev and ev["eval_success"] > st.best_eval:
             st.best_eval = ev["eval_success"]
-            save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev}, self.cfg.policy_weights)
+            save_policy(self.agent, self.run_dir / "best", {"epoch": epoch, **ev, **self._attempt_meta()},
+                        self.cfg.policy_weights)
         self._write_metrics()
+        if self._restart_due(epoch):
+            self._restart(epoch)
+            return
         members = self._save_member(epoch)
         # The current policy too, so a run stopped early still has an evaluable last policy.
-        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False, **members},
-                    self.cfg.policy_weights)
+        save_policy(self.agent, self.run_dir, {"episodes": st.episode, "epoch": epoch, "final": False, **members,
+                                               **self._attempt_meta()}, self.cfg.policy_weights)
         self.save_checkpoint()
+
+    # ------------------------------------------------------------------ the restart rule
+    def _window_mean(self) -> float:
+        first, last = self.cfg.restart_epochs
+        vals = [r["eval_success"] for r in self.state.evals if first <= r["epoch"] <= last and "eval_success" in r]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    def _restart_due(self, epoch: int) -> bool:
+        """At the window's last epoch, with restarts left and epochs after it: is validation below the bar?"""
+        cfg = self.cfg
+        last = cfg.restart_epochs[1]
+        if cfg.restart_below <= 0 or epoch != last or last >= cfg.epochs - 1 or not self.eval_plan:
+            return False
+        return self.state.attempt < cfg.max_restarts and self._window_mean() < cfg.restart_below
+
+    def _restart(self, epoch: int) -> None:
+        """Start the run over as the next attempt's seed. The abandoned attempt is copied whole to
+        attempts/seed-S/ first, then the new attempt's checkpoint is written, then the copied originals
+        go: a crash at any point leaves a resumable run and no attempt lost."""
+        st, cfg = self.state, self.cfg
+        seed = restart_seed(cfg.seed, st.attempt)
+        record = {"attempt": st.attempt, "seed": seed, "epochs": epoch + 1, "window": list(cfg.restart_epochs),
+                  "validation_mean": self._window_mean(), "restart_below": cfg.restart_below, "wall_s": st.wall,
+                  "next_seed": restart_seed(cfg.seed, st.attempt + 1)}
+        moved = [n for n in ("metrics.parquet", "evals.parquet", "policy.json", "policy.safetensors", "best", "members")
+                 if (self.run_dir / n).exists()]
+        with atomic_dir(self.run_dir / "attempts" / f"seed-{seed}") as tmp:
+            for name in moved:
+                src = self.run_dir / name
+                (shutil.copytree if src.is_dir() else shutil.copy2)(src, tmp / name)
+            write_json(tmp / "attempt.json", record)
+        self._build_learner(record["next_seed"])
+        self.state = TrainState(wall=st.wall, attempt=st.attempt + 1, restarts=[*st.restarts, record])
+        self.save_checkpoint()
+        for name in moved:
+            path = self.run_dir / name
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+        if self.on_restart:
+            self.on_restart(record)
+
+    def _attempt_meta(self) -> dict[str, Any]:
+        """What a policy file says of the restarts behind it (nothing without one)."""
+        st = self.state
+        if not st.attempt:
+            return {}
+        return {"trained_seed": restart_seed(self.cfg.seed, st.attempt), "restarts": st.restarts}
 
     def _save_member(self, epoch: int) -> dict[str, Any]:
         """With policy_members N > 1: this epoch's policy into members/, the members of epochs before
@@ -348,7 +411,8 @@ class Trainer:
         """Write the last policy and prove it loads: reload it and compare actions on real inputs."""
         members = self._members(self.state.epoch - 1)
         save_policy(self.agent, self.run_dir, {"episodes": self.state.episode, "best_eval": self.state.best_eval,
-                                               "final": True, **members}, self.cfg.policy_weights)
+                                               "final": True, **members, **self._attempt_meta()},
+                    self.cfg.policy_weights)
         reloaded, _ = load_agent(self.run_dir, str(self.device))
         obs, _ = self.env.reset(seed=12345)
         self.history.reset(obs)
@@ -370,6 +434,7 @@ class Trainer:
             st = self.state
             meta = {"version": CHECKPOINT_VERSION, "episode": st.episode, "epoch": st.epoch, "wall": st.wall,
                     "best_eval": st.best_eval, "agent_updates": self.agent.updates,
+                    "attempt": st.attempt, "restarts": st.restarts,
                     "rng": self.rng.bit_generator.state, "replay_rng": self.replay.rng.bit_generator.state,
                     "config": self.cfg.to_dict()}
             (tmp / "state.json").write_text(json.dumps(meta, default=_json_int))
@@ -389,6 +454,8 @@ class Trainer:
         self.agent.updates = int(meta["agent_updates"])
         st = self.state
         st.episode, st.epoch, st.wall, st.best_eval = meta["episode"], meta["epoch"], meta["wall"], meta["best_eval"]
+        # Checkpoints written before the restart rule hold neither: attempt 0, no restarts.
+        st.attempt, st.restarts = meta.get("attempt", 0), meta.get("restarts", [])
         # Both tables are written just before the checkpoint; keep only what it covers.
         st.metrics = [r for r in self._read_rows("metrics.parquet") if r["episode"] < st.episode]
         st.evals = [r for r in self._read_rows("evals.parquet") if r["episodes"] <= st.episode]
@@ -416,7 +483,7 @@ def _json_int(o):
 
 
 # What `crane train` and `crane eval` write into a run folder: --force removes these, and only these.
-RUN_FOLDERS = ("checkpoints", "best", "members", "eval", "eval-shield", "suite", "suite-shield")
+RUN_FOLDERS = ("checkpoints", "best", "members", "attempts", "eval", "eval-shield", "suite", "suite-shield")
 RUN_FILES = ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json")
 
 
@@ -461,4 +528,8 @@ def read_checkpoint_state(path: Path) -> dict[str, Any]:
         if not isinstance(value, kind) or isinstance(value, bool) or (
                 isinstance(value, (int, float)) and not (np.isfinite(value) and (value >= 0 or name == "best_eval"))):
             raise ValueError(f"{path} has no valid {name} ({value!r})")
+    attempt, restarts = meta.get("attempt", 0), meta.get("restarts", [])
+    if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 0 or not isinstance(restarts, list) \
+            or len(restarts) != attempt or not all(isinstance(r, dict) for r in restarts):
+        raise ValueError(f"{path} has no valid attempt and restarts ({attempt!r}, {restarts!r})")
     return meta
