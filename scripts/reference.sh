@@ -50,6 +50,12 @@ copy_run() {  # source run folder, destination
   done
   # a policy.json that names members/ (policy_members > 1) is an ensemble: its members travel with it
   [ -f "$dst/policy.json" ] && [ -d "$src/members" ] && cp -r "$src/members" "$dst/"
+  # attempts the restart rule abandoned (restart_below): their record and tables, not their policies
+  for att in "$src"/attempts/seed-*; do
+    [ -d "$att" ] || continue
+    mkdir -p "$dst/attempts/${att##*/}"
+    for f in attempt.json metrics.parquet evals.parquet; do [ -f "$att/$f" ] && cp "$att/$f" "$dst/attempts/${att##*/}/"; done
+  done
   for ev in eval eval-shield; do
     [ -d "$src/$ev" ] && mkdir -p "$dst/$ev" && cp "$src/$ev"/{summary.json,trials.parquet,paths.parquet} "$dst/$ev/"
   done
