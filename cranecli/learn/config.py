@@ -137,7 +137,8 @@ class TrainConfig:
     # profile's hybrid takes 0.5 (profile_config), chosen on validation: of 42 earlier trainings of the
     # default and its variants (runs/explore: bf16*, default-*, landexp*, n5*) the six below 0.5 at
     # epochs 10-15 ended at 0.04-0.85 validation over their last 5 epochs (median 0.69), the other 36
-    # at 0.78 or above.
+    # at 0.78 or above. Fifteen trainings with the rule: suite 89.9%, worst seed 85.7%; on twelve seeds
+    # trained both ways +0.9 points, worst 87.7% against 79.3% (docs/experiments.md, 2026-12-24).
     restart_below: float = 0.0
     restart_epochs: tuple[int, int] = (10, 15)
     max_restarts: int = 1
