@@ -236,6 +236,7 @@ def explicit_settings(ctx: typer.Context, cfg, set_items: list[str]) -> dict:
 def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: bool, force: bool,
                   expect: dict, grow_epochs: bool) -> None:
     from ..learn.run_folder import prepare_run, run_training
+    from ..learn.trainer import attempt_dir
 
     progress = Progress(TextColumn("[bold]epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("success {task.fields[success]}"), TextColumn("eval {task.fields[eval]}"),
@@ -254,7 +255,7 @@ def _train_locked(cfg, run_dir: Path, worlds: Path, ev: Optional[Path], resume: 
         first, last = record["window"]
         note(f"validation success {record['validation_mean']:.2f} over epochs {first}-{last}, below "
              f"restart_below={record['restart_below']}: the run starts over as seed {record['next_seed']} "
-             f"(the abandoned attempt is kept in {run_dir / 'attempts' / ('seed-' + str(record['seed']))})")
+             f"(the abandoned attempt is kept in {attempt_dir(run_dir, record['seed'])})")
 
     trainer = prepare_run(cfg, run_dir, worlds, ev, resume, force, " ".join(["crane", *sys.argv[1:]]),
                           on_episode=on_episode, expect=expect, grow_epochs=grow_epochs, on_restart=on_restart)

@@ -332,7 +332,7 @@ class Trainer:
     # ------------------------------------------------------------------ the restart rule
     def _window_mean(self) -> float:
         first, last = self.cfg.restart_epochs
-        vals = [r["eval_success"] for r in self.state.evals if first <= r["epoch"] <= last and "eval_success" in r]
+        vals = [r["eval_success"] for r in self.state.evals if first <= r["epoch"] <= last]
         return float(np.mean(vals)) if vals else float("nan")
 
     def _restart_due(self, epoch: int) -> bool:
@@ -352,9 +352,8 @@ class Trainer:
         record = {"attempt": st.attempt, "seed": seed, "epochs": epoch + 1, "window": list(cfg.restart_epochs),
                   "validation_mean": self._window_mean(), "restart_below": cfg.restart_below, "wall_s": st.wall,
                   "next_seed": restart_seed(cfg.seed, st.attempt + 1)}
-        moved = [n for n in ("metrics.parquet", "evals.parquet", "policy.json", "policy.safetensors", "best", "members")
-                 if (self.run_dir / n).exists()]
-        with atomic_dir(self.run_dir / "attempts" / f"seed-{seed}") as tmp:
+        moved = [n for n in ATTEMPT_ARTIFACTS if (self.run_dir / n).exists()]
+        with atomic_dir(attempt_dir(self.run_dir, seed)) as tmp:
             for name in moved:
                 src = self.run_dir / name
                 (shutil.copytree if src.is_dir() else shutil.copy2)(src, tmp / name)
@@ -485,6 +484,13 @@ def _json_int(o):
 # What `crane train` and `crane eval` write into a run folder: --force removes these, and only these.
 RUN_FOLDERS = ("checkpoints", "best", "members", "attempts", "eval", "eval-shield", "suite", "suite-shield")
 RUN_FILES = ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json")
+# What one attempt of a run trained (a restart moves it to attempt_dir): all but the run's own config.
+ATTEMPT_ARTIFACTS = (*(n for n in RUN_FILES if n != "config.json"), "best", "members")
+
+
+def attempt_dir(run_dir: Path, seed: int) -> Path:
+    """Where the restart rule keeps the attempt that trained with `seed`."""
+    return Path(run_dir) / "attempts" / f"seed-{seed}"
 
 
 def is_run_folder(run_dir: Path) -> bool:
