@@ -113,7 +113,9 @@ class TrainConfig:
     # validation scores each epoch's own policy. The default profile's hybrid takes 3 (profile_config):
     # eight seeds at 44 epochs, the ensemble of epochs 42-44 scored 90.3% on the suite against 88.2% for
     # the last epoch's policy alone (+2.1 [+0.2, +4.0] over lifts and seeds, p 5e-07), worst seed 88.2%;
-    # with three fresh seeds of this default (89.3%, 79.3%, 88.7%) eleven trainings pool to 89.1%.
+    # with three fresh seeds of this default (89.3%, 79.3%, 88.7%) eleven trainings pool to 89.1%. Nine
+    # members on four fresh seeds: +0.9 [-1.2, +3.0] on the suite over three (fewer collisions, more
+    # timeouts) at 3.5 times the decision time, an interval that spans 0, so the profile keeps 3.
     policy_members: int = 1
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
