@@ -379,3 +379,20 @@ def test_drive_events_on_hand_made_paths(deltas, events):
 def test_motion_signs():
     s = motion_signs(path_of([[0.05, -1, 0], [0, 0, 2]]), MAX_STEP)
     assert s.tolist() == [[1, -1, 0], [0, 0, 1]]
+
+
+def test_a_run_folder_without_the_named_evaluation_is_refused_not_pooled(tmp_path):
+    """A run with eval/ and suite/ asked for eval-shield (or one with suite/ and val/ asked for eval)
+    says which stage to run instead of reading its other evaluations as one."""
+    t = trials_frame(np.ones(20, bool), 1)
+    a = write_eval(tmp_path, "a-s0", t, seed=0)
+    write_eval(a / "suite", "seed-1", t)  # a/suite/seed-1/eval: one set of a suite evaluation
+    assert len(load_run_eval(a / "suite").trials) == 20  # the suite folder itself still reads
+    for name in ("eval-shield", "suite-shield"):
+        with pytest.raises(CraneError, match=f"no evaluation at .*{name}"):
+            load_run_eval(a, name)
+    (a / "eval").rename(a / "val")
+    with pytest.raises(CraneError, match="no evaluation at .*a-s0/eval"):
+        load_run_eval(a)
+    res = runner.invoke(app, ["compare", str(a), "--out", str(tmp_path / "rep")])
+    assert res.exit_code == 1 and "no evaluation at" in res.output and not (tmp_path / "rep").exists()

@@ -182,6 +182,13 @@ def _suite_folders(root: Path) -> list[Path]:
     return sorted((p.parent for p in root.rglob(SUMMARY_FILE)), key=natural_key) if root.is_dir() else []
 
 
+def _is_run_folder(path: Path) -> bool:
+    """A run folder (a training's, or a --planner's): its evaluations lie in named subfolders, so it
+    is never read as an evaluation itself, which would pool its other evaluations unasked."""
+    return any((path / name).exists() for name in ("config.json", "policy.json", "eval", "eval-shield",
+                                                   "suite", "suite-shield"))
+
+
 def load_run_eval(run_dir: str | Path, eval_name: str = "eval") -> RunEval:
     """Read a run's evaluation, or say which stage to run.
 
@@ -192,7 +199,8 @@ def load_run_eval(run_dir: str | Path, eval_name: str = "eval") -> RunEval:
     run_dir = Path(run_dir)
     ev = run_dir / eval_name
     label = run_dir.name or str(run_dir)
-    if not ev.is_dir() and ((run_dir / SUMMARY_FILE).is_file() or _suite_folders(run_dir)):
+    if not ev.is_dir() and ((run_dir / SUMMARY_FILE).is_file()
+                            or (not _is_run_folder(run_dir) and _suite_folders(run_dir))):
         ev, run_dir = run_dir, run_dir.parent
         label = f"{run_dir.name}/{ev.name}"
     elif eval_name != "eval":
