@@ -182,11 +182,14 @@ def _suite_folders(root: Path) -> list[Path]:
     return sorted((p.parent for p in root.rglob(SUMMARY_FILE)), key=natural_key) if root.is_dir() else []
 
 
+# The evaluations `crane eval` writes into a run folder, one subfolder each (`crane compare --eval`).
+EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
+
+
 def _is_run_folder(path: Path) -> bool:
     """A run folder (a training's, or a --planner's): its evaluations lie in named subfolders, so it
     is never read as an evaluation itself, which would pool its other evaluations unasked."""
-    return any((path / name).exists() for name in ("config.json", "policy.json", "eval", "eval-shield",
-                                                   "suite", "suite-shield"))
+    return any((path / name).exists() for name in ("config.json", "policy.json", *EVAL_NAMES))
 
 
 def load_run_eval(run_dir: str | Path, eval_name: str = "eval") -> RunEval:
