@@ -159,6 +159,17 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     shutil.rmtree(old, ignore_errors=True)
 
 
+# The evaluations `crane eval` writes into a run folder, one subfolder each: the paper's protocol
+# (eval) or the generalisation suite (suite), plain or behind the lidar shield. `crane train --force`
+# clears them, `crane compare --eval` names one of them.
+EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
+
+
+def eval_folder_name(suite: bool, shield: bool) -> str:
+    """The EVAL_NAMES entry of an evaluation over the suite or the protocol's worlds, shielded or not."""
+    return ("suite" if suite else "eval") + ("-shield" if shield else "")
+
+
 LOCK_FILE = ".crane.lock"
 
 

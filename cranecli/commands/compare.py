@@ -12,7 +12,7 @@ import typer
 from rich import box
 from rich.table import Table
 
-from ..artifacts import folder_lock, recover_dir
+from ..artifacts import EVAL_NAMES, folder_lock, recover_dir
 from ..errors import CraneError
 from .console import console, note, user_errors
 
@@ -40,7 +40,7 @@ def compare(
         help="Pool runs that differ only in the seed into one row (--no-pool: a row per run).")] = True,
 ) -> None:
     """Compare evaluated methods on the same trials: the paper's Table 1 and Figs. 5, 6 and 8-9."""
-    from ..evaluation.report import EVAL_NAMES, load_run_eval, write_report
+    from ..evaluation.report import load_run_eval, write_report
 
     if not runs:
         raise CraneError("give the evaluated runs to compare: `crane compare runs/A runs/B`")

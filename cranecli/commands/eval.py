@@ -19,7 +19,7 @@ from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, 
                            TimeRemainingColumn)
 from rich.table import Table
 
-from ..artifacts import folder_lock
+from ..artifacts import eval_folder_name, folder_lock
 from ..errors import CraneError
 from .console import console, note, user_errors
 
@@ -108,8 +108,7 @@ def eval_(
             raise CraneError("--landing / --no-landing are for a learned --policy; a --planner decides its own moves")
         default = Path("runs") / planner.rpartition(":")[2].replace(".", "-")
         targets = [(run_name or default, reference_planner_factory(planner))]
-    kind = "eval" if suite is None else "suite"
-    kind += "" if shield is None else "-shield"
+    kind = eval_folder_name(suite is not None, shield is not None)
     sets = [(worlds, Path())] if suite is None else [(w, w.relative_to(suite)) for w in find_world_sets(suite)]
     n_repeats = repeats or (REPEATS if suite is None else SUITE_REPEATS)
     command = "crane " + " ".join(shlex.quote(a) for a in sys.argv[1:])

@@ -24,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from ..artifacts import atomic_dir, json_object_or_none, read_json_object, sha256_file
+from ..artifacts import EVAL_NAMES, atomic_dir, json_object_or_none, read_json_object, sha256_file
 from ..errors import CraneError
 from .metrics import COMPARED, drive_events, show
 from .runner import PATHS_FILE, SUMMARY_FILE, TRIALS_FILE, natural_key
@@ -180,10 +180,6 @@ def _fill_drive_events(trials: pd.DataFrame, ev: Path, summary: dict[str, Any]) 
 
 def _suite_folders(root: Path) -> list[Path]:
     return sorted((p.parent for p in root.rglob(SUMMARY_FILE)), key=natural_key) if root.is_dir() else []
-
-
-# The evaluations `crane eval` writes into a run folder, one subfolder each (`crane compare --eval`).
-EVAL_NAMES = ("eval", "eval-shield", "suite", "suite-shield")
 
 
 def _is_run_folder(path: Path) -> bool:

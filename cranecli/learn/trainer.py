@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 import torch
 
 from .. import __version__
-from ..artifacts import atomic_dir, atomic_path, read_json_object, write_json
+from ..artifacts import EVAL_NAMES, atomic_dir, atomic_path, read_json_object, write_json
 from ..world.actions import land
 from ..world.env import TowerCraneEnv
 from ..world.episode import play
@@ -482,7 +482,7 @@ def _json_int(o):
 
 
 # What `crane train` and `crane eval` write into a run folder: --force removes these, and only these.
-RUN_FOLDERS = ("checkpoints", "best", "members", "attempts", "eval", "eval-shield", "suite", "suite-shield")
+RUN_FOLDERS = ("checkpoints", "best", "members", "attempts", *EVAL_NAMES)
 RUN_FILES = ("metrics.parquet", "evals.parquet", "policy.safetensors", "policy.json", "config.json")
 # What one attempt of a run trained (a restart moves it to attempt_dir): all but the run's own config.
 ATTEMPT_ARTIFACTS = (*(n for n in RUN_FILES if n != "config.json"), "best", "members")
