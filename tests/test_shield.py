@@ -182,6 +182,7 @@ def test_eval_with_the_shield_writes_its_own_folder_and_compares(smoke_policy, t
     assert res.exit_code == 0, res.output
     table = pd.read_csv(out / "table.csv")
     assert f"{smoke_policy.name}/eval-shield" in set(table["run"])
+    assert table["same_runs"].tolist() == [False, True]  # one policy two ways: its seed drawn once
     monkeypatch.chdir(tmp_path)  # the default report folder is named after the rows, flat
     res = runner.invoke(app, ["compare", str(smoke_policy), str(ev)])
     assert res.exit_code == 0, res.output

@@ -139,6 +139,59 @@ def test_paired_test_over_lifts():
     assert same.difference == 0 and same.wilcoxon_p == 1.0 and same.ci95_low == same.ci95_high == 0
 
 
+def test_paired_test_of_the_same_trainings_resamples_their_seeds_jointly():
+    """Three trainings far apart, each evaluated two ways that differ on a few lifts: drawn jointly, the
+    seeds' spread cancels from the difference; drawn independently it widens the interval past 0."""
+    rng = np.random.default_rng(6)
+    base = rng.random(60) < 0.9
+    ref = [base & (rng.random(60) < q) for q in (1.0, 0.7, 0.4)]
+    other = [r.copy() for r in ref]
+    for o in other:
+        o[np.flatnonzero(~o)[:4]] = True  # four more lifts solved by each training
+    a = lift_matrix([trials_frame(r, 2) for r in ref])
+    b = lift_matrix([trials_frame(o, 2) for o in other])
+    joint, apart = paired_test(a, b, same_trainings=True), paired_test(a, b)
+    assert joint.difference == apart.difference == pytest.approx(4 / 60)
+    assert joint.ci95_low > 0 and apart.ci95_low < 0
+    assert joint.ci95_high - joint.ci95_low < 0.5 * (apart.ci95_high - apart.ci95_low)
+    same = paired_test(a, a, same_trainings=True)
+    assert same.ci95_low == same.ci95_high == 0
+    assert paired_test(a, a).ci95_low < 0  # the independent draw sees the trainings' spread
+    with pytest.raises(ValueError, match="one row per training"):
+        paired_test(a, lift_matrix([trials_frame(ref[0], 2)]), same_trainings=True)
+
+
+def test_compare_pairs_the_seeds_of_one_runs_other_evaluation(tmp_path):
+    """A row of the first row's own runs evaluated another way (eval-shield/) is marked "same runs"
+    and tested with their seeds drawn jointly, whatever order the runs were given in."""
+    rng = np.random.default_rng(7)
+    plain, shielded, runs = [], [], []
+    for s, q in ((0, 1.0), (1, 0.5)):
+        t = trials_frame((rng.random(60) < 0.9) & (rng.random(60) < q), 2)
+        run = write_eval(tmp_path, f"a-s{s}", t, seed=s)
+        sh = run / "eval-shield"
+        shutil.copytree(run / "eval", sh)
+        summary = json.loads((sh / "summary.json").read_text())
+        summary["policy"]["shield_margin"] = 0.5
+        (sh / "summary.json").write_text(json.dumps(summary))
+        better = t.assign(success=t["success"] | (t["world_id"] == 0))
+        table = pd.read_parquet(sh / "trials.parquet").assign(success=better["success"].to_numpy())
+        table.to_parquet(sh / "trials.parquet")
+        plain.append(t)
+        shielded.append(better)
+        runs.append(run)
+    out = tmp_path / "rep"
+    args = [str(runs[0]), str(runs[1]), str(runs[1] / "eval-shield"), str(runs[0] / "eval-shield")]
+    res = runner.invoke(app, ["compare", *args, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    csv = pd.read_csv(out / "table.csv")
+    assert csv["same_runs"].tolist() == [False, True]
+    want = paired_test(lift_matrix(plain), lift_matrix(shielded), same_trainings=True)
+    assert csv["diff_ci95_low"].iloc[1] == pytest.approx(want.ci95_low)
+    assert csv["diff_ci95_high"].iloc[1] == pytest.approx(want.ci95_high)
+    assert "same runs" in (out / "table.md").read_text()
+
+
 # --------------------------------------------------------------------------- pooling in compare
 
 

@@ -4,7 +4,8 @@ Rows are configurations: runs whose training configs differ only in the seed (an
 are pooled into one row. Statistics, honestly (evaluation/stats.py): the success rate with a 95%
 bootstrap interval over lifts (over seeds x lifts when pooled, lifts resampled within each world
 set), since the repeats of a lift are not independent; each row against the first paired over
-lifts (bootstrap interval of the difference, Wilcoxon signed-rank p). Trial-level figures stay as
+lifts (bootstrap interval of the difference, Wilcoxon signed-rank p; a row of the first row's own
+run folders evaluated another way, its eval-shield/ say, resamples the seeds of both jointly). Trial-level figures stay as
 extra columns, labelled so: the Wilson interval over trials and, between single-seed rows, the exact
 McNemar test on paired trials. Every other metric only over the trials that every compared run
 solved (the paper's fairness rule: a method that gives up on hard lifts must not look efficient for
@@ -339,6 +340,22 @@ def pool_rows(runs: Sequence[RunEval], pool: bool = True) -> list[Row]:
     return rows
 
 
+def same_trainings(a: Row, b: Row) -> bool:
+    """Whether two rows are the same trainings evaluated two ways: the same run folders (a run's eval/
+    and eval-shield/, say), whose seeds a paired test resamples jointly (stats.paired_test)."""
+    return len(a.members) == len(b.members) and _by_run(a) == _by_run(b)
+
+
+def _by_run(row: Row) -> list[Path]:
+    return sorted(m.run_dir.resolve() for m in row.members)
+
+
+def _matrix_by_run(row: Row) -> LiftMatrix:
+    """The row's matrix with one row per run folder in sorted order, so two rows of the same runs align."""
+    members = sorted(row.members, key=lambda m: m.run_dir.resolve())
+    return lift_matrix([m.trials for m in members])
+
+
 # --------------------------------------------------------------------------- the table
 
 
@@ -381,9 +398,11 @@ def comparison_table(runs: Sequence[RunEval], pool: bool = True) -> tuple[pd.Dat
             "trial_ci95_low": tlo, "trial_ci95_high": thi,
             "diff": None, "diff_ci95_low": None, "diff_ci95_high": None, "signed_rank_p": None,
             "lifts_better": None, "lifts_worse": None,
-            "mcnemar_b": None, "mcnemar_c": None, "mcnemar_p": None}
+            "mcnemar_b": None, "mcnemar_c": None, "mcnemar_p": None, "same_runs": False}
         if row is not ref:
-            t = paired_test(ref_m, m)
+            rec["same_runs"] = same_trainings(ref, row)
+            t = (paired_test(_matrix_by_run(ref), _matrix_by_run(row), same_trainings=True)
+                 if rec["same_runs"] else paired_test(ref_m, m))
             rec.update({"diff": t.difference, "diff_ci95_low": t.ci95_low, "diff_ci95_high": t.ci95_high,
                         "signed_rank_p": t.wilcoxon_p, "lifts_better": t.lifts_better,
                         "lifts_worse": t.lifts_worse})
@@ -415,7 +434,9 @@ def markdown_table(table: pd.DataFrame, n_common: int) -> str:
                   f"set{'s' if sets > 1 else ''} (lifts resampled within each set; and over the "
                   f"row's seeds when it pools several): the repeats of a lift are not independent. "
                   f"Per seed: each seed's success rate. vs first: the row's success rate minus "
-                  f"{first}'s, paired over lifts, with its bootstrap interval; signed-rank p: "
+                  f"{first}'s, paired over lifts, with its bootstrap interval (\"same runs\": the row "
+                  f"is {first}'s own runs evaluated another way, so their seeds are resampled jointly); "
+                  f"signed-rank p: "
                   f"Wilcoxon test over lifts of the per-lift rate differences. Trial-level columns "
                   f"(Wilson interval over trials, exact McNemar test on paired trials between "
                   f"single-seed rows, b = trials only {first} solved, c = only the row's) treat "
@@ -448,7 +469,8 @@ def format_rows(table: pd.DataFrame) -> list[list[str]]:
                  f"{_pct(r['success_rate'])} [{_pct(r['ci95_low'])}, {_pct(r['ci95_high'])}]",
                  str(r["seed_rates"]),
                  "-" if first else f"{_pct(r['diff'], True)} [{_pct(r['diff_ci95_low'], True)}, "
-                                   f"{_pct(r['diff_ci95_high'], True)}]",
+                                   f"{_pct(r['diff_ci95_high'], True)}]"
+                                   + (" same runs" if r["same_runs"] else ""),
                  "-" if first else f"{r['signed_rank_p']:.3g}",
                  f"[{_pct(r['trial_ci95_low'])}, {_pct(r['trial_ci95_high'])}]",
                  "-" if mc is None or pd.isna(mc) else f"{mc:.3g}",

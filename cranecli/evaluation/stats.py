@@ -13,7 +13,11 @@ bootstrap over lifts, which the tests check against `scipy.stats.bootstrap`.
 
 The paired comparison of two configurations on the same lifts: a bootstrap of the difference of their
 pooled rates (lifts resampled jointly, each side's seeds independently) and a Wilcoxon signed-rank
-test (`scipy.stats.wilcoxon`) on the per-lift differences of the seed-mean rates.
+test (`scipy.stats.wilcoxon`) on the per-lift differences of the seed-mean rates. Where both sides are
+the same trainings evaluated two ways (a decision rule, the shield, the members of an ensemble: row i
+of each matrix is one training), `same_trainings=True` draws the seeds once for both sides, so the
+interval holds the variance of the per-training differences and not twice that of the trainings
+themselves, which the independent draw adds and which such a comparison does not vary.
 """
 
 from __future__ import annotations
@@ -108,16 +112,23 @@ class PairedTest:
 
 
 def paired_test(reference: LiftMatrix, other: LiftMatrix, resamples: int = RESAMPLES,
-                confidence: float = CONFIDENCE, seed: int = BOOTSTRAP_SEED) -> PairedTest:
-    """Compare two configurations on the same lifts (see the module docstring)."""
+                confidence: float = CONFIDENCE, seed: int = BOOTSTRAP_SEED,
+                same_trainings: bool = False) -> PairedTest:
+    """Compare two configurations on the same lifts (see the module docstring); `same_trainings`:
+    row i of both matrices is one training, so the seeds are resampled jointly."""
     from scipy.stats import wilcoxon
 
     if not (reference.lifts.to_numpy() == other.lifts.to_numpy()).all():
         raise ValueError("paired comparison needs the same lifts on both sides")
+    if same_trainings and reference.rates.shape != other.rates.shape:
+        raise ValueError("a comparison of the same trainings needs one row per training on both sides")
     rng = np.random.default_rng(seed)
     w = _lift_weights(rng, reference.strata, resamples)
-    draws = ((_seed_means(rng, other.rates, resamples) - _seed_means(rng, reference.rates, resamples))
-             * w).sum(axis=1)
+    if same_trainings:
+        delta = _seed_means(rng, other.rates - reference.rates, resamples)
+    else:
+        delta = _seed_means(rng, other.rates, resamples) - _seed_means(rng, reference.rates, resamples)
+    draws = (delta * w).sum(axis=1)
     lo, hi = _percentiles(draws, confidence)
     d = other.rates.mean(axis=0) - reference.rates.mean(axis=0)
     nonzero = d[np.abs(d) > 1e-12]
