@@ -5,11 +5,12 @@ are pooled into one row. Statistics, honestly (evaluation/stats.py): the success
 bootstrap interval over lifts (over seeds x lifts when pooled, lifts resampled within each world
 set), since the repeats of a lift are not independent; each row against the first paired over
 lifts (bootstrap interval of the difference, Wilcoxon signed-rank p; a row of the first row's own
-run folders evaluated another way, its eval-shield/ say, resamples the seeds of both jointly). Trial-level figures stay as
-extra columns, labelled so: the Wilson interval over trials and, between single-seed rows, the exact
-McNemar test on paired trials. Every other metric only over the trials that every compared run
-solved (the paper's fairness rule: a method that gives up on hard lifts must not look efficient for
-it). Runs evaluated on different world sets or protocols are refused: their lifts are not paired.
+run folders evaluated another way, its eval-shield/ say, resamples the seeds of both jointly).
+Trial-level figures stay as extra columns, labelled so: the Wilson interval over trials and, between
+single-seed rows, the exact McNemar test on paired trials. Every other metric only over the trials
+that every compared run solved (the paper's fairness rule: a method that gives up on hard lifts must
+not look efficient for it). Runs evaluated on different world sets or protocols are refused: their
+lifts are not paired.
 """
 
 from __future__ import annotations
