@@ -100,8 +100,8 @@ def test_one_member_is_the_plain_policy(tiny_set, tmp_path):
     assert not isinstance(load_policy(run), EnsemblePlanner)
 
 
-def test_the_default_hybrid_keeps_its_last_three_epochs_and_nothing_else_does():
-    assert profile_config("default").policy_members == 3
+def test_the_default_hybrid_keeps_its_last_nine_epochs_and_nothing_else_does():
+    assert profile_config("default").policy_members == 9
     assert profile_config("default").epochs == 44
     for algo in ("td3", "dueling-dqn"):
         cfg = profile_config("default", algo=algo)

@@ -110,12 +110,12 @@ class TrainConfig:
     # The saved policy as one ensemble of the last N epochs' policies (each epoch end's policy_weights,
     # kept in members/): the operation and speeds with the best worst greedy value over the members
     # (cranecli/learn/ensemble.py; hybrid-td3 only). 1: the last epoch's policy alone. The epoch-end
-    # validation scores each epoch's own policy. The default profile's hybrid takes 3 (profile_config):
-    # eight seeds at 44 epochs, the ensemble of epochs 42-44 scored 90.3% on the suite against 88.2% for
-    # the last epoch's policy alone (+2.1 [+0.2, +4.0] over lifts and seeds, p 5e-07), worst seed 88.2%;
-    # with three fresh seeds of this default (89.3%, 79.3%, 88.7%) eleven trainings pool to 89.1%. Nine
-    # members on four fresh seeds: +0.9 [-1.2, +3.0] on the suite over three (fewer collisions, more
-    # timeouts) at 3.5 times the decision time, an interval that spans 0, so the profile keeps 3.
+    # validation scores each epoch's own policy. The default profile's hybrid takes 9 (profile_config):
+    # on eight fresh seeds the last nine epochs scored 91.5% on the suite against 89.9% for the last
+    # three (+1.6 over lifts, [+0.3, +3.0] with the seeds drawn jointly, p 0.00046; every seed higher,
+    # worst 90.5%), a quarter fewer collisions, at 3.5 times the decision time and 0.4 more switches
+    # (docs/experiments.md, "Nine epochs in the ensemble", 2026-12-25). Three had taken the suite from
+    # 88.2% (the last epoch's policy alone) to 90.3% on eight seeds (+2.1, [+1.0, +3.3] jointly).
     policy_members: int = 1
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
@@ -206,7 +206,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     # Settings the profile derives from the algorithm (and the CPU), where no override names them.
     hybrid = cfg.algo == "hybrid-td3"
     default_hybrid = profile == "default" and hybrid
-    derived = {"landing": hybrid, "policy_members": 3 if default_hybrid else 1,
+    derived = {"landing": hybrid, "policy_members": 9 if default_hybrid else 1,
                "restart_below": 0.5 if default_hybrid else 0.0,
                "update_precision": default_precision(profile, cfg.algo)}
     cfg = replace(cfg, **{k: v for k, v in derived.items() if overrides.get(k) is None})
