@@ -19,7 +19,7 @@ import functools
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -341,20 +341,21 @@ def pool_rows(runs: Sequence[RunEval], pool: bool = True) -> list[Row]:
     return rows
 
 
+def _run_folders(row: Row) -> list[Path]:
+    return [m.run_dir.resolve() for m in row.members]
+
+
 def same_trainings(a: Row, b: Row) -> bool:
     """Whether two rows are the same trainings evaluated two ways: the same run folders (a run's eval/
     and eval-shield/, say), whose seeds a paired test resamples jointly (stats.paired_test)."""
-    return len(a.members) == len(b.members) and _by_run(a) == _by_run(b)
+    return sorted(_run_folders(a)) == sorted(_run_folders(b))
 
 
-def _by_run(row: Row) -> list[Path]:
-    return sorted(m.run_dir.resolve() for m in row.members)
-
-
-def _matrix_by_run(row: Row) -> LiftMatrix:
-    """The row's matrix with one row per run folder in sorted order, so two rows of the same runs align."""
-    members = sorted(row.members, key=lambda m: m.run_dir.resolve())
-    return lift_matrix([m.trials for m in members])
+def _by_run_folder(row: Row, m: LiftMatrix) -> LiftMatrix:
+    """The row's matrix `m` (one row per member) with its rows in run-folder order, so that two rows of
+    the same runs align row for row."""
+    order = sorted(range(len(row.members)), key=_run_folders(row).__getitem__)
+    return replace(m, rates=m.rates[order])
 
 
 # --------------------------------------------------------------------------- the table
@@ -402,7 +403,7 @@ def comparison_table(runs: Sequence[RunEval], pool: bool = True) -> tuple[pd.Dat
             "mcnemar_b": None, "mcnemar_c": None, "mcnemar_p": None, "same_runs": False}
         if row is not ref:
             rec["same_runs"] = same_trainings(ref, row)
-            t = (paired_test(_matrix_by_run(ref), _matrix_by_run(row), same_trainings=True)
+            t = (paired_test(_by_run_folder(ref, ref_m), _by_run_folder(row, m), same_trainings=True)
                  if rec["same_runs"] else paired_test(ref_m, m))
             rec.update({"diff": t.difference, "diff_ci95_low": t.ci95_low, "diff_ci95_high": t.ci95_high,
                         "signed_rank_p": t.wilcoxon_p, "lifts_better": t.lifts_better,
