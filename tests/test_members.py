@@ -136,3 +136,95 @@ def test_a_policy_naming_bad_members_is_one_sentence(member_run, tiny_set, tmp_p
     res = runner.invoke(app, ["eval", "--policy", str(run), "--worlds", str(tiny_set / "test"), "--trials", "1"])
     assert res.exit_code != 0 and "Traceback" not in res.output and words in " ".join(res.output.split())
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
+# --------------------------------------------------------------------------- commitment
+
+SLEW, TROLLEY = 0, 1
+
+
+def _stub_values(planner, trolley, slew, proposals=None):
+    """Make planner.member_values give member j value trolley[j] for the trolley and slew[j] for the
+    slew at every tier-0 proposal (or trolley[j] + proposals[p] at proposal p), and -9 elsewhere. Each
+    proposal's speeds are +1 on every operation: the trolley toward the wall of test_shield.wall_scene."""
+    m = len(planner.members)
+    xs = np.ones((2 * m, 3), np.float32)
+    xs[m:] *= -1
+    actions = [(k, xs[p]) for p in range(2 * m) for k in range(3)]
+    values = np.full((m, 2 * m, 3), -9.0)
+    for p in range(m):
+        values[:, p, TROLLEY] = np.asarray(trolley) + (0.0 if proposals is None else proposals[p])
+        values[:, p, SLEW] = slew
+    planner.member_values = lambda *_: (actions, values.reshape(m, -1), np.repeat([0, 1], 3 * m))
+
+
+def _decide_after_trolley(planner, gap):
+    from test_shield import wall_scene
+
+    scene, joints = wall_scene(gap)
+    try:
+        scan = scene.scan(joints)
+    finally:
+        scene.close()
+    planner._op = TROLLEY  # the previous decision's operation
+    lidar = (scan / planner._max_range).reshape(1, -1)
+    return planner.decide(lidar, None, joints[None], None)
+
+
+def _committed(member_run, moves=3):
+    return EnsemblePlanner([member_run / "members" / f for f in ("e001", "e002", "e003")], "min",
+                           commit_moves=moves, commit_margin=1.0)
+
+
+def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_run):
+    planner = _committed(member_run)
+    # the worst member values the slew 2, the trolley 1: the greedy rule switches; member 1 loses by it
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY  # 3 moves of 2 m stay 6 m clear
+    # every member gains: it switches
+    _stub_values(planner, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=12.0)[0] == SLEW
+    # the held trolley would come within 1.5 m of the wall in its next 3 moves: it switches
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=5.0)[0] == SLEW
+    # no commitment, or the episode's first decision: the greedy rule's switch
+    plain = _committed(member_run, moves=0)
+    _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(plain, gap=12.0)[0] == SLEW
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    planner._op = None
+    assert planner.decide(None, None, None, None)[0] == SLEW
+
+
+def test_commitment_holds_at_the_proposal_the_rule_scores_best(member_run):
+    planner = _committed(member_run)
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.5, 2.5, 2.5], proposals=[0.0, 0.7, 0.2])
+    k, x = _decide_after_trolley(planner, gap=12.0)
+    actions, values, _ = planner.member_values()
+    held = [i for i, (op, _) in enumerate(actions) if op == TROLLEY and i < 9]
+    assert k == TROLLEY and held[int(np.argmax(values.min(0)[held]))] == 4  # proposal 1's trolley
+    np.testing.assert_array_equal(x, actions[4][1])
+
+
+def test_a_run_with_commitment_evaluates_with_it_and_says_so(member_run, tiny_set, tmp_path):
+    run = tmp_path / "committed"
+    shutil.copytree(member_run, run)
+    meta = json.loads((run / "policy.json").read_text())
+    meta["config"] = {**meta["config"], "commit_moves": 3}
+    (run / "policy.json").write_text(json.dumps(meta))
+    planner = load_policy(run)
+    assert planner.commit_moves == 3 and "kept unless every member gains" in planner.decision
+    assert load_policy(member_run).commit_moves == 0  # a config without the field: none
+    res = runner.invoke(app, ["eval", "--policy", str(run), "--worlds", str(tiny_set / "test"), "--trials", "2",
+                              "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((run / "eval" / "summary.json").read_text())
+    assert "kept unless every member gains" in summary["policy"]["decision"]
+
+
+def test_commitment_is_refused_for_agents_without_twin_critics_and_below_zero():
+    with pytest.raises(ValueError, match="commit_moves above 0 .* is for hybrid-td3"):
+        validate(replace(profile_config("smoke", algo="td3"), commit_moves=3))
+    for bad in ("commit_moves=-1", "commit_margin=-0.5"):
+        with pytest.raises(ValueError, match=bad.split("=")[0]):
+            validate(apply_overrides(profile_config("smoke"), [bad]))

@@ -198,3 +198,33 @@ def test_bad_shield_options_are_one_sentence(tiny_set, tmp_path, args, message):
                               *args])
     assert res.exit_code != 0 and message in res.output and "Traceback" not in res.output
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("gap", [3.0, 7.0, 11.0])
+def test_clearance_ahead_is_the_clearance_along_repeated_moves(gap):
+    """Oracle: the load moved there in the scene; the scan's wall stands where it was seen."""
+    scene, joints = wall_scene(gap)
+    toward = (1, np.array([0.0, 1.0, 0.0], np.float32))  # trolley 2 m toward the wall per move
+    away = (1, -toward[1])
+    shield = LidarShield(CFG, margin=1.0)
+    try:
+        scan = scene.scan(joints)
+        scene.set_load(joints)
+        now = scene.clearance()
+        for moves in (1, 2, 3):
+            true = []
+            for f in np.arange(1, 2 * moves + 1) / 2.0:  # each move's midpoint and end
+                scene.set_load(joints + f * command("hybrid", toward, CFG).delta)
+                true.append(scene.clearance())
+            predicted = shield.clearance_ahead(scan, joints, "hybrid", toward, moves)
+            if np.isfinite(predicted):
+                assert min(true) - 1e-3 <= predicted < min(true) + 0.3, (moves, predicted, true)
+            else:  # nothing seen within reach: only where the wall stays beyond the required clearance
+                assert min(true) > shield.required
+        # one move is judged as the shield judges a candidate
+        assert shield.clearance_ahead(scan, joints, "hybrid", toward, 1) == \
+            pytest.approx(shield.clearances(scan, joints, "hybrid", [toward])[0])
+        # moving away, the clearance never falls below what it is now
+        assert shield.clearance_ahead(scan, joints, "hybrid", away, 3) >= now - 1e-3
+    finally:
+        scene.close()

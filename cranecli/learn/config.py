@@ -117,6 +117,13 @@ class TrainConfig:
     # (docs/experiments.md, "Nine epochs in the ensemble", 2026-12-25). Three had taken the suite from
     # 88.2% (the last epoch's policy alone) to 90.3% on eight seeds (+2.1, [+1.0, +3.3] jointly).
     policy_members: int = 1
+    # Commitment of the ensemble's decision (cranecli/learn/ensemble.py): a switch of operation that
+    # not every member gains by is not made while the held operation, kept for the next commit_moves
+    # moves, stays commit_margin metres beyond the safety distance clear of what the scan sees. At
+    # decision time only (evaluation; the epoch-end validation scores each epoch's own policy); 0: off,
+    # and with one member it changes nothing.
+    commit_moves: int = 0
+    commit_margin: float = 1.0
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
     # actor's speeds unless landing_explore). hybrid-td3 only. False where an old config is read; the profiles take True.
@@ -351,7 +358,8 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "policy_delay": Range(1, 1000), "explore_noise": Range(0, 10), "target_noise": Range(0, 10),
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
-    "policy_members": Range(1, 64), "restart_below": UNIT, "restart_epochs": Range(0, MAX_EPISODES),
+    "policy_members": Range(1, 64), "commit_moves": Range(0, 1000), "commit_margin": Range(0, 100),
+    "restart_below": UNIT, "restart_epochs": Range(0, MAX_EPISODES),
     "max_restarts": Range(0, 100), "landing": ANY, "landing_explore": ANY, "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
     "net.hidden": Range(1, 8192), "net.history": Range(1, 64), "net.vec_skip": ANY,
@@ -492,6 +500,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (len(cfg.restart_epochs) == 2 and cfg.restart_epochs[0] <= cfg.restart_epochs[1],
          "restart_epochs must be [first, last] with first <= last: the validation epochs the restart rule "
          "averages"),
+        (cfg.commit_moves == 0 or cfg.algo == "hybrid-td3",
+         "commit_moves above 0 (commitment of the ensemble's decision) is for hybrid-td3: its rule reads the "
+         "members' twin critics"),
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
         (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),

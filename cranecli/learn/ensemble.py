@@ -6,6 +6,15 @@ best mean score, or the best worst score (`min`).
 Two uses: the seeds of one configuration (examples/ensemble_planner.py, which measures whether their
 failures are their own or shared), and the last epochs' policies of one run
 (`TrainConfig.policy_members`, which `load_policy` reads from the run's policy.json).
+
+Commitment (`commit_moves` > 0, TrainConfig.commit_moves): a decision that would switch from the
+operation of the previous one switches only when every member's critic gains by it (its best value
+of the new operation above its best value of the held one), or when the held operation, kept at its
+best proposal's speed for the next `commit_moves` moves, comes within the safety distance plus
+`commit_margin` of what the current scan sees (the lidar shield's geometry, world/safety.py).
+Otherwise it keeps the operation, at that proposal's speed. A switch the members disagree on is one
+the critic does not need to steer; one member always agrees with its own greedy choice, so with a
+single policy commitment changes nothing.
 """
 
 from __future__ import annotations
@@ -24,11 +33,15 @@ RULES = ("mean", "min")
 
 class EnsemblePlanner(LearnedPlanner):
     def __init__(self, runs: list[str | Path], rule: str, shield_margin: float | None = None,
-                 meta: dict[str, Any] | None = None, device: str = "cpu", landing: bool | None = None):
+                 meta: dict[str, Any] | None = None, device: str = "cpu", landing: bool | None = None,
+                 commit_moves: int = 0, commit_margin: float = 1.0):
         """`runs`: the members' policy folders; `meta`: the policy metadata the planner reports (default:
-        the first member's, with the member list and the rule added to its config)."""
+        the first member's, with the member list and the rule added to its config); `commit_moves` and
+        `commit_margin`: commitment (module docstring; 0 moves: none)."""
         if rule not in RULES:
             raise ValueError(f"rule {rule!r} is not one of {', '.join(RULES)}")
+        if commit_moves < 0 or commit_margin < 0:
+            raise ValueError(f"commitment needs moves >= 0 and a margin >= 0, got {commit_moves} and {commit_margin}")
         if len(runs) < 2:
             raise ValueError("an ensemble needs at least two policy folders")
         loaded = [load_agent(r, device) for r in runs]
@@ -45,18 +58,27 @@ class EnsemblePlanner(LearnedPlanner):
                   "shield_margin": shield_margin}
         super().__init__(agents[0], {**meta, "config": config}, shield, landing)
         self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
+        self.commit_moves = int(commit_moves)
+        self._commit = LidarShield(agents[0].cfg.env, commit_margin) if self.commit_moves else None
+        self._op: int | None = None  # the operation of the previous decision in this episode
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
         self.decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
                          "each member's proposals")
+        if self.commit_moves:
+            self.decision += (", the previous decision's operation kept unless every member gains by the "
+                              f"switch or the scan predicts it within {self._commit.required:g} m of an "
+                              f"obstacle over the next {self.commit_moves} moves")
+
+    def reset(self, env: Any, obs: dict) -> None:
+        super().reset(env, obs)
+        self._op = None
 
     @torch.inference_mode()
-    def candidates(self, lidar, state, achieved, goal):
-        """(actions, scores, tiers) as an agent's `candidates` (what the lidar shield chooses among).
+    def member_values(self, lidar, state, achieved, goal):
+        """(actions, values, tiers): values[j, i] is member j's greedy value (decision_q) of action i.
 
-        Tier 0: operation k at proposal p's speeds (each member's actor proposes one speed vector),
-        scored by the rule over the members' greedy values (each member's decision_q); tier 1: the
-        same reversed. The greedy decision is the best of tier 0.
-        """
+        Action i = 3 p + k is operation k at proposal p's speeds: proposals 0..M-1 are the members'
+        actors' speed vectors (tier 0), M..2M-1 the same reversed (tier 1)."""
         feats, speeds = [], []
         for a in self.members:
             lid, vec = a.inputs.tensors(lidar[None], state[None], achieved[None], goal[None])
@@ -66,16 +88,45 @@ class EnsemblePlanner(LearnedPlanner):
         x = torch.cat(speeds)  # (M proposals, 3 speeds)
         both = torch.cat([x, -x])  # tier 0, then tier 1
         n = both.shape[0]
-        # scores[j, p, k]: member j's greedy value (decision_q) of operation k at proposal p's speed x_pk
-        scores = torch.stack([a.decision_q(h.expand(n, -1), both) for a, h in zip(self.members, feats)])
-        agg = scores.mean(0) if self.rule == "mean" else scores.min(0).values  # (2M, 3)
+        values = torch.stack([a.decision_q(h.expand(n, -1), both) for a, h in zip(self.members, feats)])
         xs = both.cpu().numpy().astype(np.float32)
         actions = [(k, xs[p]) for p in range(n) for k in range(3)]
         tiers = np.repeat([0, 1], 3 * len(self.members))
-        return actions, agg.cpu().numpy().reshape(-1), tiers
+        return actions, values.reshape(len(self.members), -1).cpu().numpy(), tiers
+
+    def candidates(self, lidar, state, achieved, goal):
+        """(actions, scores, tiers) as an agent's `candidates` (what the lidar shield chooses among):
+        member_values' actions, each scored by the rule over the members' values. The greedy decision
+        is the best of tier 0."""
+        actions, values, tiers = self.member_values(lidar, state, achieved, goal)
+        return actions, (values.mean(0) if self.rule == "mean" else values.min(0)), tiers
 
     def decide(self, lidar, state, achieved, goal):
-        if self.shield is not None:  # LearnedPlanner's shielded decision, over these candidates
-            return super().decide(lidar, state, achieved, goal)
-        actions, scores, tiers = self.candidates(lidar, state, achieved, goal)
-        return actions[int(np.argmax(np.where(tiers == 0, scores, -np.inf)))]
+        actions, values, tiers = self.member_values(lidar, state, achieved, goal)
+        scores = values.mean(0) if self.rule == "mean" else values.min(0)
+        held = self._held(lidar, achieved, actions, values, scores, tiers)
+        if held is not None:
+            pick = held
+        elif self.shield is not None:
+            pick = self.shielded_pick(lidar, achieved, actions, scores, tiers)
+        else:
+            pick = int(np.argmax(np.where(tiers == 0, scores, -np.inf)))
+        self._op = actions[pick][0]
+        return actions[pick]
+
+    def _held(self, lidar, achieved, actions, values, scores, tiers) -> int | None:
+        """The tier-0 action keeping the previous operation where commitment holds it, else None."""
+        if self._commit is None or self._op is None:
+            return None
+        tier0 = tiers == 0
+        new = actions[int(np.argmax(np.where(tier0, scores, -np.inf)))][0]
+        if new == self._op:
+            return None
+        ops = np.array([k for k, _ in actions])
+        best = values[:, tier0].reshape(len(self.members), -1, 3).max(axis=1)  # (members, operations)
+        if np.all(best[:, new] > best[:, self._op]):
+            return None
+        keep = int(np.argmax(np.where(tier0 & (ops == self._op), scores, -np.inf)))
+        clear = self._commit.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
+                                             self.commit_moves)
+        return keep if clear >= self._commit.required else None

@@ -185,11 +185,19 @@ class LearnedPlanner:
             action, _ = self.agent.act(lidar, state, achieved, goal, explore=False, rng=self._rng)
             return action
         actions, scores, tiers = self.candidates(lidar, state, achieved, goal)
+        return actions[self.shielded_pick(lidar, achieved, actions, scores, tiers)]
+
+    def shielded_pick(self, lidar, achieved, actions, scores, tiers) -> int:
+        """The index of the shield's pick among the candidates (counted in `interventions` where it
+        is not the greedy one)."""
         greedy = int(np.flatnonzero(tiers == 0)[np.argmax(scores[tiers == 0])])
-        scan = lidar[-1].reshape(self._scan_shape) * self._max_range
-        pick, _ = self.shield.choose(scan, achieved[-1], self.action_mode, actions, scores, tiers)
+        pick, _ = self.shield.choose(self.scan(lidar), achieved[-1], self.action_mode, actions, scores, tiers)
         self.interventions += int(pick != greedy)
-        return actions[pick]
+        return pick
+
+    def scan(self, lidar) -> np.ndarray:
+        """The newest scan of a history window, in metres, as the lidar's rows x columns."""
+        return lidar[-1].reshape(self._scan_shape) * self._max_range
 
     def candidates(self, lidar, state, achieved, goal):
         """What the shield chooses among: the agent's candidates (a planner on several agents overrides this)."""
@@ -209,13 +217,13 @@ def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float |
         raise PolicyFileError(f"no policy at {run_dir}")
     meta, cfg = read_policy_meta(run_dir)
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
-        return _member_ensemble(run_dir, meta, shield_margin, device, landing)
+        return _member_ensemble(run_dir, meta, cfg, shield_margin, device, landing)
     agent, meta = load_agent(run_dir, device, (meta, cfg))
     shield = None if shield_margin is None else LidarShield(agent.cfg.env, shield_margin)
     return LearnedPlanner(agent, meta, shield, landing)
 
 
-def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float | None,
+def _member_ensemble(run_dir: Path, meta: dict[str, Any], cfg: TrainConfig, shield_margin: float | None,
                      device: str, landing: bool | None) -> LearnedPlanner:
     """The ensemble a policy.json names in `members` (TrainConfig.policy_members): folders inside it."""
     from .ensemble import EnsemblePlanner  # it builds on LearnedPlanner
@@ -228,6 +236,6 @@ def _member_ensemble(run_dir: Path, meta: dict[str, Any], shield_margin: float |
                               "folders under its members/")
     try:
         return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta, device=device,
-                               landing=landing)
+                               landing=landing, commit_moves=cfg.commit_moves, commit_margin=cfg.commit_margin)
     except ValueError as e:
         raise PolicyFileError(f"policy at {run_dir} has members that do not form one ensemble: {e}") from None

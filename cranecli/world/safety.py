@@ -47,18 +47,31 @@ class LidarShield:
         """
         joints = np.asarray(joints, dtype=np.float64)
         crane = self.cfg.crane
-        origin = lidar_origin(joints, crane, self.cfg.lidar.mount_height)
-        pts = scan_points(scan, origin, self.cfg.lidar, self._dirs)
         deltas = np.stack([command(action_mode, a, self.cfg).delta for a in actions])
         ends = clip_joints(joints + deltas, crane)
         mids = joints + 0.5 * (ends - joints)
-        centres = load_centre(np.concatenate([mids, ends]), crane)
-        # Only returns within reach of some move can decide anything: drop the rest first.
+        clear = self._clearance_at(scan, joints, load_centre(np.concatenate([mids, ends]), crane))
+        return np.minimum(clear[: len(actions)], clear[len(actions):])
+
+    def clearance_ahead(self, scan: np.ndarray, joints: np.ndarray, action_mode: str, action,
+                        moves: int) -> float:
+        """Smallest predicted clearance over `moves` repeats of one action (each move's midpoint and
+        end), with what the scan sees now standing where it is: how long an operation can go on."""
+        joints = np.asarray(joints, dtype=np.float64)
+        delta = command(action_mode, action, self.cfg).delta
+        path = clip_joints(joints + np.outer(np.arange(1, 2 * moves + 1) / 2.0, delta), self.cfg.crane)
+        return float(self._clearance_at(scan, joints, load_centre(path, self.cfg.crane)).min())
+
+    def _clearance_at(self, scan: np.ndarray, joints: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """(M,) distance from the scan's returns (taken at `joints`) to the load at each of `centres`."""
+        crane = self.cfg.crane
+        pts = scan_points(scan, lidar_origin(joints, crane, self.cfg.lidar.mount_height), self.cfg.lidar,
+                          self._dirs)
+        # Only returns within reach of some load position can decide anything: drop the rest first.
         now = load_centre(joints, crane)
         reach = np.linalg.norm(centres - now, axis=1).max() + self.required
         pts = pts[box_box_distance(pts, 0.0, now, self._he) <= reach]
-        clear = box_clearance(pts, centres, self._he)
-        return np.minimum(clear[: len(actions)], clear[len(actions):])
+        return box_clearance(pts, centres, self._he)
 
     def choose(self, scan: np.ndarray, joints: np.ndarray, action_mode: str, actions: list,
                scores: np.ndarray, tiers: np.ndarray) -> tuple[int, np.ndarray]:
