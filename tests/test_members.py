@@ -228,3 +228,33 @@ def test_commitment_is_refused_for_agents_without_twin_critics_and_below_zero():
     for bad in ("commit_moves=-1", "commit_margin=-0.5"):
         with pytest.raises(ValueError, match=bad.split("=")[0]):
             validate(apply_overrides(profile_config("smoke"), [bad]))
+
+
+def test_eval_commit_moves_sets_commitment_and_is_part_of_the_identity(member_run, tiny_set, tmp_path):
+    run = tmp_path / "copy"
+    shutil.copytree(member_run, run)
+    args = ["eval", "--policy", str(run), "--worlds", str(tiny_set / "test"), "--trials", "2", "--workers", "1"]
+    res = runner.invoke(app, args + ["--commit-moves", "3"])
+    assert res.exit_code == 0, res.output
+    summary = (run / "eval" / "summary.json").read_bytes()
+    assert "kept unless every member gains" in json.loads(summary)["policy"]["decision"]
+    # without it the run decides as trained (no commitment): another evaluation, not replaced silently
+    res = runner.invoke(app, args)
+    assert res.exit_code != 0 and "other inputs" in res.output and "Traceback" not in res.output
+    assert (run / "eval" / "summary.json").read_bytes() == summary
+    # the same flag again is the same evaluation
+    assert runner.invoke(app, args + ["--commit-moves", "3"]).exit_code == 0
+
+
+def test_eval_commit_moves_is_refused_for_one_policy_and_for_a_planner(tiny_set, tmp_path):
+    run = tmp_path / "one"
+    _train(tiny_set, run, epochs=1, members=1)
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    res = runner.invoke(app, ["eval", "--policy", str(run), "--worlds", str(tiny_set / "test"), "--trials", "1",
+                              "--commit-moves", "3"])
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    assert "is for runs trained with policy_members above 1" in " ".join(res.output.split())
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    res = runner.invoke(app, ["eval", "--planner", "grid", "--worlds", str(tiny_set / "test"), "--trials", "1",
+                              "--commit-moves", "3", "--run-name", str(tmp_path / "grid")])
+    assert res.exit_code != 0 and "--commit-moves is for a learned --policy" in res.output

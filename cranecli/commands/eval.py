@@ -85,6 +85,13 @@ def eval_(
              "actions are fixed steps). The choice is part of the "
              "evaluation's identity and recorded in summary.json (policy.decision).",
         show_default=False)] = None,
+    commit_moves: Annotated[Optional[int], typer.Option(
+        help="Commitment of a --policy of several members (policy_members above 1): keep the previous "
+             "decision's operation unless every member's critic gains by the switch or the scan predicts "
+             "it comes within the safety distance plus commit_margin (1 m) of an obstacle over the next "
+             "this many moves; 0 turns it off. Default: as the policy was trained. Part of the "
+             "evaluation's identity (summary.json's policy.decision).",
+        min=0, max=1000, show_default=False)] = None,
     force: Annotated[bool, typer.Option(
         "--force", help="Replace an existing evaluation made from other inputs (another policy, "
                         "world set, trial count, seed or option). The same inputs refresh it without.")
@@ -100,12 +107,14 @@ def eval_(
     if policy:
         if run_name is not None:
             raise CraneError("--run-name is for --planner; a policy's results go to its own run folder")
-        targets = [(p, PolicyFactory(str(p), shield, landing)) for p in policy]
+        targets = [(p, PolicyFactory(str(p), shield, landing, commit_moves)) for p in policy]
     else:
         if shield is not None:
             raise CraneError("--shield is for a learned --policy; the grid planner knows the site")
         if landing is not None:
             raise CraneError("--landing / --no-landing are for a learned --policy; a --planner decides its own moves")
+        if commit_moves is not None:
+            raise CraneError("--commit-moves is for a learned --policy; a --planner decides its own moves")
         default = Path("runs") / planner.rpartition(":")[2].replace(".", "-")
         targets = [(run_name or default, reference_planner_factory(planner))]
     kind = eval_folder_name(suite is not None, shield is not None)

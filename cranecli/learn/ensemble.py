@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from ..world.safety import LidarShield
+from .config import TrainConfig
 from .policy import LearnedPlanner, load_agent
 
 RULES = ("mean", "min")
@@ -56,6 +57,10 @@ class EnsemblePlanner(LearnedPlanner):
         shield = None if shield_margin is None else LidarShield(agents[0].cfg.env, shield_margin)
         config = {**meta["config"], "ensemble": [str(r) for r in runs], "ensemble_rule": rule,
                   "shield_margin": shield_margin}
+        # a commitment asked for against the policy's own is part of the evaluation's identity
+        for key, value in (("commit_moves", int(commit_moves)), ("commit_margin", float(commit_margin))):
+            if value != config.get(key, TrainConfig.__dataclass_fields__[key].default):
+                config[key] = value
         super().__init__(agents[0], {**meta, "config": config}, shield, landing)
         self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
         self.commit_moves = int(commit_moves)

@@ -7,6 +7,7 @@ agent is rebuilt and the weights loaded strictly. `load_policy` returns a Planne
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -205,17 +206,24 @@ class LearnedPlanner:
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float | None = None,
-                landing: bool | None = None) -> LearnedPlanner:
+                landing: bool | None = None, commit_moves: int | None = None) -> LearnedPlanner:
     """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json).
 
     `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it. A
-    policy.json that names `members` (a run trained with policy_members > 1) gives their ensemble.
+    policy.json that names `members` (a run trained with policy_members > 1) gives their ensemble;
+    `commit_moves` sets its commitment against the run's own (TrainConfig.commit_moves; None: as
+    trained), and is refused (PolicyFileError) for a policy of one member.
     """
     torch.set_grad_enabled(True)
     run_dir = Path(run_dir)
     if not (run_dir / "policy.json").exists():
         raise PolicyFileError(f"no policy at {run_dir}")
     meta, cfg = read_policy_meta(run_dir)
+    if commit_moves is not None:
+        if "members" not in meta:
+            raise PolicyFileError(f"the policy at {run_dir} is one policy, not an ensemble of members: commitment "
+                                  "(--commit-moves) is for runs trained with policy_members above 1")
+        cfg = replace(cfg, commit_moves=commit_moves)
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
         return _member_ensemble(run_dir, meta, cfg, shield_margin, device, landing)
     agent, meta = load_agent(run_dir, device, (meta, cfg))
