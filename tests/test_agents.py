@@ -278,9 +278,12 @@ def test_the_bfloat16_check_reads_the_cpu_flags(monkeypatch, tmp_path):
         info = tmp_path / "cpuinfo"
         info.write_text(f"processor\t: 0\nflags\t\t: {flags}\n\nprocessor\t: 1\nflags\t\t: {flags}\n")
         monkeypatch.setattr(builtins, "open", lambda f, *a, info=info, **k: plain(info if f == "/proc/cpuinfo" else f, *a, **k))
+        config.native_bfloat16.cache_clear()  # read once per process: cleared to read each fake
         assert config.native_bfloat16() is want
     monkeypatch.setattr(builtins, "open", lambda f, *a, **k: plain(tmp_path / "missing", *a, **k))
+    config.native_bfloat16.cache_clear()
     assert config.native_bfloat16() is False
+    config.native_bfloat16.cache_clear()  # the real CPU's answer for the tests after this one
 
 
 def test_the_precision_timing_alternates_and_runs_each_side_in_its_precision():

@@ -273,7 +273,7 @@ class Row:
     def method(self) -> str:
         return self.members[0].method
 
-    @property
+    @functools.cached_property
     def matrix(self) -> LiftMatrix:
         return lift_matrix([m.trials for m in self.members])
 

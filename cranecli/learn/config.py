@@ -7,6 +7,7 @@ machine within the hour; `smoke` runs in seconds for CI.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -230,6 +231,7 @@ def restart_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
+@functools.cache
 def native_bfloat16() -> bool:
     """Whether this CPU does bfloat16 arithmetic in hardware (AVX512_BF16 or AMX-BF16; Linux:
     /proc/cpuinfo). There bfloat16 autocast ran the update about twice as fast as float32

@@ -13,7 +13,7 @@ from ..artifacts import LOCK_FILE, read_json_object, recover_dir
 from ..errors import CraneError
 from ..world.storage import load_set
 from .config import TrainConfig, load_config
-from .trainer import Trainer, TrainingDiverged, clear_run, is_run_folder, read_checkpoint_state
+from .trainer import Trainer, TrainingDiverged, clear_run, is_training_folder, read_checkpoint_state
 
 
 def never_checkpointed(run_dir: Path) -> bool:
@@ -48,7 +48,7 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, train_worlds: Path, eval_worlds
         if not force:
             raise CraneError(f"run folder {run_dir} already holds a run: pass --resume to continue it "
                              f"or --force to start over")
-        if not is_run_folder(run_dir):
+        if not is_training_folder(run_dir):
             raise CraneError(f"{run_dir} is not a crane run folder (no config.json or checkpoints/), so "
                              "--force will not clear it: choose another --run")
         clear_run(run_dir)

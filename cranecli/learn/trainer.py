@@ -493,7 +493,9 @@ def attempt_dir(run_dir: Path, seed: int) -> Path:
     return Path(run_dir) / "attempts" / f"seed-{seed}"
 
 
-def is_run_folder(run_dir: Path) -> bool:
+def is_training_folder(run_dir: Path) -> bool:
+    """A folder a training wrote (its config, checkpoints or policy): the only kind `crane train
+    --force` clears to start over."""
     return any((run_dir / name).exists() for name in ("config.json", "checkpoints", "policy.json"))
 
 
