@@ -114,6 +114,18 @@ def test_the_default_hybrid_keeps_its_last_nine_epochs_and_nothing_else_does():
     assert apply_overrides(profile_config("smoke"), ["policy_members=2"]).policy_members == 2
 
 
+def test_the_default_hybrid_commits_and_nothing_else_does():
+    assert (profile_config("default").commit_moves, profile_config("default").commit_margin) == (3, 1.0)
+    for algo in ("td3", "dueling-dqn"):
+        cfg = profile_config("default", algo=algo)
+        assert cfg.commit_moves == 0
+        validate(cfg)
+    assert {profile_config(p).commit_moves for p in ("smoke", "paper")} == {0}
+    assert profile_config("default", commit_moves=0).commit_moves == 0
+    assert apply_overrides(profile_config("default"), ["commit_moves=0"]).commit_moves == 0
+    assert apply_overrides(profile_config("smoke"), ["commit_moves=2"]).commit_moves == 2
+
+
 def test_members_are_refused_for_agents_without_twin_critics():
     with pytest.raises(ValueError, match="policy_members above 1 .* is for hybrid-td3"):
         validate(replace(profile_config("smoke", algo="td3"), policy_members=3))

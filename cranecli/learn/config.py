@@ -121,8 +121,11 @@ class TrainConfig:
     # Commitment of the ensemble's decision (cranecli/learn/ensemble.py): a switch of operation that
     # not every member gains by is not made while the held operation, kept for the next commit_moves
     # moves, stays commit_margin metres beyond the safety distance clear of what the scan sees. At
-    # decision time only (evaluation; the epoch-end validation scores each epoch's own policy); 0: off,
-    # and with one member it changes nothing.
+    # decision time only (evaluation; the epoch-end validation scores each epoch's own policy); 0: off
+    # (where an old config is read), and with one member it changes nothing. The default profile's
+    # hybrid takes 3 (profile_config): on the eight trainings of the nine-member default, 4.10 switches
+    # per solved suite trial against 6.48, success 91.2% against 91.5% (-0.3, [-1.6, +0.9] with the
+    # seeds drawn jointly, p 0.29; docs/experiments.md, "Commitment", 2026-12-25).
     commit_moves: int = 0
     commit_margin: float = 1.0
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
@@ -215,6 +218,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     hybrid = cfg.algo == "hybrid-td3"
     default_hybrid = profile == "default" and hybrid
     derived = {"landing": hybrid, "policy_members": 9 if default_hybrid else 1,
+               "commit_moves": 3 if default_hybrid else 0,
                "restart_below": 0.5 if default_hybrid else 0.0,
                "update_precision": default_precision(profile, cfg.algo)}
     cfg = replace(cfg, **{k: v for k, v in derived.items() if overrides.get(k) is None})
