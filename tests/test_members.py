@@ -199,6 +199,12 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     # the held trolley would come within 1.5 m of the wall in its next 3 moves: it switches
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(planner, gap=5.0)[0] == SLEW
+    # behind a shield asking more clearance than the commitment's, the shield's clearance decides
+    shielded = EnsemblePlanner([member_run / "members" / f for f in ("e001", "e002", "e003")], "min",
+                               shield_margin=6.0, commit_moves=3, commit_margin=1.0)
+    _stub_values(shielded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
+    assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
     # no commitment, or the episode's first decision: the greedy rule's switch
     plain = _committed(member_run, moves=0)
     _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])

@@ -132,6 +132,10 @@ class EnsemblePlanner(LearnedPlanner):
         if np.all(best[:, new] > best[:, self._op]):
             return None
         keep = int(np.argmax(np.where(tier0 & (ops == self._op), scores, -np.inf)))
-        clear = self._commit.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
-                                             self.commit_moves)
-        return keep if clear >= self._commit.required else None
+        # Behind a lidar shield that asks more clearance, a held move (which skips the shield) keeps the shield's.
+        check = self._commit
+        if self.shield is not None and self.shield.required > check.required:
+            check = self.shield
+        clear = check.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
+                                      self.commit_moves)
+        return keep if clear >= check.required else None
