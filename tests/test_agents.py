@@ -268,10 +268,12 @@ def test_the_default_hybrid_takes_bfloat16_only_on_a_cpu_with_bfloat16_arithmeti
         assert apply_overrides(profile_config("smoke"), ["update_precision=bfloat16"]).update_precision == "bfloat16"
 
 
-def test_the_bfloat16_check_reads_the_cpu_flags(monkeypatch, tmp_path):
+def test_the_bfloat16_check_reads_the_cpu_flags(monkeypatch, tmp_path, request):
     import builtins
 
     import cranecli.learn.config as config
+
+    request.addfinalizer(config.native_bfloat16.cache_clear)  # the real CPU's answer for the tests after this one
 
     plain = builtins.open
     for flags, want in (("fpu avx2 avx512f", False), ("fpu avx512f avx512_bf16", True), ("fpu amx_bf16 amx_tile", True)):
@@ -283,7 +285,6 @@ def test_the_bfloat16_check_reads_the_cpu_flags(monkeypatch, tmp_path):
     monkeypatch.setattr(builtins, "open", lambda f, *a, **k: plain(tmp_path / "missing", *a, **k))
     config.native_bfloat16.cache_clear()
     assert config.native_bfloat16() is False
-    config.native_bfloat16.cache_clear()  # the real CPU's answer for the tests after this one
 
 
 def test_the_precision_timing_alternates_and_runs_each_side_in_its_precision():

@@ -158,9 +158,11 @@ SLEW, TROLLEY = 0, 1
 def _stub_values(planner, trolley, slew, proposals=None):
     """Make planner.member_values give member j value trolley[j] for the trolley and slew[j] for the
     slew at every tier-0 proposal (or trolley[j] + proposals[p] at proposal p), and -9 elsewhere. Each
-    proposal's speeds are +1 on every operation: the trolley toward the wall of test_shield.wall_scene."""
+    proposal's trolley and hoist speeds are +1 (the trolley toward the wall of test_shield.wall_scene),
+    its slew speed its own."""
     m = len(planner.members)
     xs = np.ones((2 * m, 3), np.float32)
+    xs[:, SLEW] = np.arange(1, 2 * m + 1) / (2 * m)  # each proposal's own slew speed: the pick can be told
     xs[m:] *= -1
     actions = [(k, xs[p]) for p in range(2 * m) for k in range(3)]
     values = np.full((m, 2 * m, 3), -9.0)
@@ -210,7 +212,9 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(plain, gap=12.0)[0] == SLEW
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    planner._op = None
+    assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY
+    planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
+    planner.reset(None, None)
     assert planner.decide(None, None, None, None)[0] == SLEW
 
 
@@ -218,10 +222,10 @@ def test_commitment_holds_at_the_proposal_the_rule_scores_best(member_run):
     planner = _committed(member_run)
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.5, 2.5, 2.5], proposals=[0.0, 0.7, 0.2])
     k, x = _decide_after_trolley(planner, gap=12.0)
-    actions, values, _ = planner.member_values()
-    held = [i for i, (op, _) in enumerate(actions) if op == TROLLEY and i < 9]
-    assert k == TROLLEY and held[int(np.argmax(values.min(0)[held]))] == 4  # proposal 1's trolley
-    np.testing.assert_array_equal(x, actions[4][1])
+    actions, _, _ = planner.member_values()
+    assert k == TROLLEY
+    np.testing.assert_array_equal(x, actions[3 * 1 + TROLLEY][1])  # proposal 1's speeds, the best worst value
+    assert all(not np.array_equal(x, actions[3 * p + TROLLEY][1]) for p in (0, 2))
 
 
 def test_a_run_with_commitment_evaluates_with_it_and_says_so(member_run, tiny_set, tmp_path):

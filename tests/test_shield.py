@@ -226,5 +226,7 @@ def test_clearance_ahead_is_the_clearance_along_repeated_moves(gap):
             pytest.approx(shield.clearances(scan, joints, "hybrid", [toward])[0])
         # moving away, the clearance never falls below what it is now
         assert shield.clearance_ahead(scan, joints, "hybrid", away, 3) >= now - 1e-3
+        with pytest.raises(ValueError, match="at least one move"):
+            shield.clearance_ahead(scan, joints, "hybrid", away, 0)
     finally:
         scene.close()

@@ -67,12 +67,13 @@ class EnsemblePlanner(LearnedPlanner):
         self._commit = LidarShield(agents[0].cfg.env, commit_margin) if self.commit_moves else None
         self._op: int | None = None  # the operation of the previous decision in this episode
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
-        self.decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
-                         "each member's proposals")
+        decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
+                    "each member's proposals")
         if self.commit_moves:
-            self.decision += (", the previous decision's operation kept unless every member gains by the "
-                              f"switch or the scan predicts it within {self._commit.required:g} m of an "
-                              f"obstacle over the next {self.commit_moves} moves")
+            decision += (", the previous decision's operation kept unless every member gains by the switch or "
+                         f"the scan predicts it within {self._commit.required:g} m (or the shield's clearance, "
+                         f"where larger) of an obstacle over the next {self.commit_moves} moves")
+        self.decision = decision  # the getter adds the landing
 
     def reset(self, env: Any, obs: dict) -> None:
         super().reset(env, obs)
@@ -104,11 +105,16 @@ class EnsemblePlanner(LearnedPlanner):
         member_values' actions, each scored by the rule over the members' values. The greedy decision
         is the best of tier 0."""
         actions, values, tiers = self.member_values(lidar, state, achieved, goal)
-        return actions, (values.mean(0) if self.rule == "mean" else values.min(0)), tiers
+        return actions, self._scores(values), tiers
+
+    def _scores(self, values: np.ndarray) -> np.ndarray:
+        """The rule over the members' values (reduced by torch, as the scores always were)."""
+        v = torch.from_numpy(values)
+        return (v.mean(0) if self.rule == "mean" else v.min(0).values).numpy()
 
     def decide(self, lidar, state, achieved, goal):
         actions, values, tiers = self.member_values(lidar, state, achieved, goal)
-        scores = values.mean(0) if self.rule == "mean" else values.min(0)
+        scores = self._scores(values)
         held = self._held(lidar, achieved, actions, values, scores, tiers)
         if held is not None:
             pick = held

@@ -17,6 +17,7 @@ from safetensors.torch import load_file, save_file
 
 from .. import __version__
 from ..artifacts import atomic_path, json_object_or_none, read_json_object, write_json
+from ..errors import CraneError
 from ..world.config import RetiredSetting, without_retired
 from ..world.actions import land
 from ..world.safety import LidarShield
@@ -221,8 +222,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float |
     meta, cfg = read_policy_meta(run_dir)
     if commit_moves is not None:
         if "members" not in meta:
-            raise PolicyFileError(f"the policy at {run_dir} is one policy, not an ensemble of members: commitment "
-                                  "(--commit-moves) is for runs trained with policy_members above 1")
+            raise CraneError(f"--commit-moves is for runs trained with policy_members above 1, and the policy at "
+                             f"{run_dir} is one policy")
         cfg = replace(cfg, commit_moves=commit_moves)
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
         return _member_ensemble(run_dir, meta, cfg, shield_margin, device, landing)

@@ -57,6 +57,8 @@ class LidarShield:
                         moves: int) -> float:
         """Smallest predicted clearance over `moves` repeats of one action (each move's midpoint and
         end), with what the scan sees now standing where it is: how long an operation can go on."""
+        if moves < 1:
+            raise ValueError(f"clearance_ahead needs at least one move, got {moves}")
         joints = np.asarray(joints, dtype=np.float64)
         delta = command(action_mode, action, self.cfg).delta
         path = clip_joints(joints + np.outer(np.arange(1, 2 * moves + 1) / 2.0, delta), self.cfg.crane)
