@@ -115,29 +115,27 @@ class EnsemblePlanner(LearnedPlanner):
     def decide(self, lidar, state, achieved, goal):
         actions, values, tiers = self.member_values(lidar, state, achieved, goal)
         scores = self._scores(values)
-        held = self._held(lidar, achieved, actions, values, scores, tiers)
+        greedy = int(np.argmax(np.where(tiers == 0, scores, -np.inf)))
+        held = self._held(lidar, achieved, actions, values, scores, greedy)
         if held is not None:
             pick = held
         elif self.shield is not None:
             pick = self.shielded_pick(lidar, achieved, actions, scores, tiers)
         else:
-            pick = int(np.argmax(np.where(tiers == 0, scores, -np.inf)))
+            pick = greedy
         self._op = actions[pick][0]
         return actions[pick]
 
-    def _held(self, lidar, achieved, actions, values, scores, tiers) -> int | None:
+    def _held(self, lidar, achieved, actions, values, scores, greedy: int) -> int | None:
         """The tier-0 action keeping the previous operation where commitment holds it, else None."""
-        if self._commit is None or self._op is None:
+        op, new = self._op, greedy % 3  # action 3 p + k is operation k
+        if self._commit is None or op is None or new == op:
             return None
-        tier0 = tiers == 0
-        new = actions[int(np.argmax(np.where(tier0, scores, -np.inf)))][0]
-        if new == self._op:
+        m = len(self.members)
+        best = values[:, : 3 * m].reshape(m, m, 3).max(axis=1)  # tier 0: (members, operations)
+        if np.all(best[:, new] > best[:, op]):
             return None
-        ops = np.array([k for k, _ in actions])
-        best = values[:, tier0].reshape(len(self.members), -1, 3).max(axis=1)  # (members, operations)
-        if np.all(best[:, new] > best[:, self._op]):
-            return None
-        keep = int(np.argmax(np.where(tier0 & (ops == self._op), scores, -np.inf)))
+        keep = 3 * int(np.argmax(scores[: 3 * m].reshape(m, 3)[:, op])) + op
         # Behind a lidar shield that asks more clearance, a held move (which skips the shield) keeps the shield's.
         check = self._commit
         if self.shield is not None and self.shield.required > check.required:

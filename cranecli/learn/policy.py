@@ -213,7 +213,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float |
     `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it. A
     policy.json that names `members` (a run trained with policy_members > 1) gives their ensemble;
     `commit_moves` sets its commitment against the run's own (TrainConfig.commit_moves; None: as
-    trained), and is refused (PolicyFileError) for a policy of one member.
+    trained), and is refused (CraneError, one sentence) for a policy of one member.
     """
     torch.set_grad_enabled(True)
     run_dir = Path(run_dir)
