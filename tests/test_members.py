@@ -172,7 +172,9 @@ def _stub_values(planner, trolley, slew, proposals=None):
     planner.member_values = lambda *_: (actions, values.reshape(m, -1), np.repeat([0, 1], 3 * m))
 
 
-def _decide_after_trolley(planner, gap):
+def _decide_after_trolley(planner, gap, goal_ahead=30.0):
+    """The decision after a trolley move, the load `gap` m short of test_shield's wall and the goal's
+    trolley coordinate `goal_ahead` m further out (beyond the wall unless said)."""
     from test_shield import wall_scene
 
     scene, joints = wall_scene(gap)
@@ -182,7 +184,8 @@ def _decide_after_trolley(planner, gap):
         scene.close()
     planner._op = TROLLEY  # the previous decision's operation
     lidar = (scan / planner._max_range).reshape(1, -1)
-    return planner.decide(lidar, None, joints[None], None)
+    goal = joints + np.array([0.0, goal_ahead, 0.0])
+    return planner.decide(lidar, None, joints[None], goal)
 
 
 def _committed(member_run, moves=3):
@@ -207,6 +210,12 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     _stub_values(shielded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
     assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
+    # a held trolley move (2 m out) that does not bring the trolley closer to the goal's coordinate: it
+    # switches, whether the goal lies behind, level, or nearer than half the move (the move passes it)
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
+    for goal_ahead in (-4.0, 0.0, 0.9, 1.0):
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
     # no commitment, or the episode's first decision: the greedy rule's switch
     plain = _committed(member_run, moves=0)
     _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])

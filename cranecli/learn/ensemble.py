@@ -9,12 +9,14 @@ failures are their own or shared), and the last epochs' policies of one run
 
 Commitment (`commit_moves` > 0, TrainConfig.commit_moves): a decision that would switch from the
 operation of the previous one switches only when every member's critic gains by it (its best value
-of the new operation above its best value of the held one), or when the held operation, kept at its
-best proposal's speed for the next `commit_moves` moves, comes within the safety distance plus
-`commit_margin` of what the current scan sees (the lidar shield's geometry, world/safety.py).
-Otherwise it keeps the operation, at that proposal's speed. A switch the members disagree on is one
-the critic does not need to steer; one member always agrees with its own greedy choice, so with a
-single policy commitment changes nothing.
+of the new operation above its best value of the held one), when the held operation's move, at its
+best proposal's speed, would not bring its joint closer to the goal's coordinate of that joint, or
+when the held operation, kept at that speed for the next `commit_moves` moves, comes within the
+safety distance plus `commit_margin` of what the current scan sees (the lidar shield's geometry,
+world/safety.py). Otherwise it keeps the operation, at that proposal's speed. A switch the members
+disagree on is one the critic does not need to steer; one member always agrees with its own greedy
+choice, so with a single policy commitment changes nothing. Holding a move away from the goal (or
+past it) is what ran lifts out of time: the scan clear ahead, the members never all agreeing to leave.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..world.actions import command
 from ..world.safety import LidarShield
 from .config import TrainConfig
 from .policy import LearnedPlanner, load_agent
@@ -70,7 +73,8 @@ class EnsemblePlanner(LearnedPlanner):
         decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
                     "each member's proposals")
         if self.commit_moves:
-            decision += (", the previous decision's operation kept unless every member gains by the switch or "
+            decision += (", the previous decision's operation kept unless every member gains by the switch, "
+                         "its move does not bring its joint closer to the goal's coordinate, or "
                          f"the scan predicts it within {self._commit.required:g} m (or the shield's clearance, "
                          f"where larger) of an obstacle over the next {self.commit_moves} moves")
         self.decision = decision  # the getter adds the landing
@@ -116,7 +120,7 @@ class EnsemblePlanner(LearnedPlanner):
         actions, values, tiers = self.member_values(lidar, state, achieved, goal)
         scores = self._scores(values)
         greedy = int(np.argmax(np.where(tiers == 0, scores, -np.inf)))
-        held = self._held(lidar, achieved, actions, values, scores, greedy)
+        held = self._held(lidar, achieved, goal, actions, values, scores, greedy)
         if held is not None:
             pick = held
         elif self.shield is not None:
@@ -126,7 +130,7 @@ class EnsemblePlanner(LearnedPlanner):
         self._op = actions[pick][0]
         return actions[pick]
 
-    def _held(self, lidar, achieved, actions, values, scores, greedy: int) -> int | None:
+    def _held(self, lidar, achieved, goal, actions, values, scores, greedy: int) -> int | None:
         """The tier-0 action keeping the previous operation where commitment holds it, else None."""
         op, new = self._op, greedy % 3  # action 3 p + k is operation k
         if self._commit is None or op is None or new == op:
@@ -136,6 +140,9 @@ class EnsemblePlanner(LearnedPlanner):
         if np.all(best[:, new] > best[:, op]):
             return None
         keep = 3 * int(np.argmax(scores[: 3 * m].reshape(m, 3)[:, op])) + op
+        left = goal[op] - achieved[-1][op]  # to the goal's coordinate of the held joint
+        if abs(left - command(self.action_mode, actions[keep], self._env).delta[op]) >= abs(left) - 1e-9:
+            return None
         # Behind a lidar shield that asks more clearance, a held move (which skips the shield) keeps the shield's.
         check = self._commit
         if self.shield is not None and self.shield.required > check.required:
