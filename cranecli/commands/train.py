@@ -149,7 +149,7 @@ def train(
     her: str = typer.Option("priority", help="Hindsight relabelling: priority (the paper's schedule: near goals "
                             "first, farther after 10 epochs; trained the best policy here), near (goals within 15 "
                             "steps), future or none."),
-    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU: 44 epochs, 17 min alone for hybrid-td3 with the bfloat16 updates it takes where the CPU has bfloat16 arithmetic, float32 updates about twice as slow; its policy is the ensemble of the last 9 epochs, which keeps its operation unless every member gains by a switch or the scan shows an obstacle ahead; a run whose validation success averages below 0.5 over epochs 10-15 starts over once as a new seed, the first attempt kept in RUN/attempts/) or paper (GPU)."),
+    profile: str = typer.Option("default", help="smoke (seconds, CI), default (a 2-core CPU: 44 epochs, 17 min alone for hybrid-td3 with the bfloat16 updates it takes where the CPU has bfloat16 arithmetic, float32 updates about twice as slow; its policy is the ensemble of the last 9 epochs, which keeps an operation moving toward the goal unless every member gains by a switch or the scan shows an obstacle ahead; a run whose validation success averages below 0.5 over epochs 10-15 starts over once as a new seed, the first attempt kept in RUN/attempts/) or paper (GPU)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="Epochs (default: the profile's)."),
     episodes_per_epoch: Optional[int] = typer.Option(None, min=1, help="Episodes per epoch (default: the profile's)."),
     seed: int = typer.Option(0, min=0, help="Seed of everything random in the run."),

@@ -119,13 +119,14 @@ class TrainConfig:
     # 88.2% (the last epoch's policy alone) to 90.3% on eight seeds (+2.1, [+1.0, +3.3] jointly).
     policy_members: int = 1
     # Commitment of the ensemble's decision (cranecli/learn/ensemble.py): a switch of operation that
-    # not every member gains by is not made while the held operation, kept for the next commit_moves
-    # moves, stays commit_margin metres beyond the safety distance clear of what the scan sees. At
-    # decision time only (evaluation; the epoch-end validation scores each epoch's own policy); 0: off
-    # (where an old config is read), and with one member it changes nothing. The default profile's
-    # hybrid takes 3 (profile_config): on the eight trainings of the nine-member default, 4.10 switches
-    # per solved suite trial against 6.48, success 91.2% against 91.5% (-0.3, [-1.6, +0.9] with the
-    # seeds drawn jointly, p 0.29; docs/experiments.md, "Commitment", 2026-12-25).
+    # not every member gains by is not made while the held operation's move brings its joint closer to
+    # the goal's coordinate and, kept for the next commit_moves moves, stays commit_margin metres beyond
+    # the safety distance clear of what the scan sees. At decision time only (evaluation; the epoch-end
+    # validation scores each epoch's own policy); 0: off (where an old config is read), and with one
+    # member it changes nothing. The default profile's hybrid takes 3 (profile_config): on the eight
+    # trainings of the nine-member default, 4.37 switches per solved suite trial against 6.48, success
+    # 92.0% against 91.5% (+0.5, [-0.6, +1.5] with the seeds drawn jointly; docs/experiments.md,
+    # "Commitment", 2026-12-25).
     commit_moves: int = 0
     commit_margin: float = 1.0
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
