@@ -155,13 +155,14 @@ def test_a_policy_naming_bad_members_is_one_sentence(member_run, tiny_set, tmp_p
 SLEW, TROLLEY = 0, 1
 
 
-def _stub_values(planner, trolley, slew, proposals=None):
+def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0):
     """Make planner.member_values give member j value trolley[j] for the trolley and slew[j] for the
     slew at every tier-0 proposal (or trolley[j] + proposals[p] at proposal p), and -9 elsewhere. Each
-    proposal's trolley and hoist speeds are +1 (the trolley toward the wall of test_shield.wall_scene),
-    its slew speed its own."""
+    tier-0 proposal's trolley speed is `trolley_speed` (+1: toward the wall of test_shield.wall_scene),
+    its hoist speed +1, its slew speed its own."""
     m = len(planner.members)
     xs = np.ones((2 * m, 3), np.float32)
+    xs[:, TROLLEY] = trolley_speed
     xs[:, SLEW] = np.arange(1, 2 * m + 1) / (2 * m)  # each proposal's own slew speed: the pick can be told
     xs[m:] *= -1
     actions = [(k, xs[p]) for p in range(2 * m) for k in range(3)]
@@ -172,9 +173,10 @@ def _stub_values(planner, trolley, slew, proposals=None):
     planner.member_values = lambda *_: (actions, values.reshape(m, -1), np.repeat([0, 1], 3 * m))
 
 
-def _decide_after_trolley(planner, gap, goal_ahead=30.0):
+def _decide_after_trolley(planner, gap, goal_ahead=20.0):
     """The decision after a trolley move, the load `gap` m short of test_shield's wall and the goal's
-    trolley coordinate `goal_ahead` m further out (beyond the wall unless said)."""
+    trolley coordinate `goal_ahead` m further out (beyond the wall, within the trolley's range, unless
+    said)."""
     from test_shield import wall_scene
 
     scene, joints = wall_scene(gap)
@@ -211,11 +213,16 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
     assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
     # a held trolley move (2 m out) that does not bring the trolley closer to the goal's coordinate: it
-    # switches, whether the goal lies behind, level, or nearer than half the move (the move passes it)
+    # switches, whether the goal lies behind, level, or at or within half the move (the move passes it
+    # by as much as it is short, or more)
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(planner, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
     for goal_ahead in (-4.0, 0.0, 0.9, 1.0):
         assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
+    # the same, the held trolley moving in (away from the wall): held toward a goal further in, not out
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-6.0)[0] == TROLLEY
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=6.0)[0] == SLEW
     # no commitment, or the episode's first decision: the greedy rule's switch
     plain = _committed(member_run, moves=0)
     _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])

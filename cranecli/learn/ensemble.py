@@ -140,6 +140,9 @@ class EnsemblePlanner(LearnedPlanner):
         if np.all(best[:, new] > best[:, op]):
             return None
         keep = 3 * int(np.argmax(scores[: 3 * m].reshape(m, 3)[:, op])) + op
+        # The move is judged at its full length, before landing cuts it (act): within half a move of the
+        # goal's coordinate the hold is released and the members' rule decides. A move passing the goal by
+        # exactly as much as it is short is no closer (the 1e-9 keeps rounding from calling it closer).
         left = goal[op] - achieved[-1][op]  # to the goal's coordinate of the held joint
         if abs(left - command(self.action_mode, actions[keep], self._env).delta[op]) >= abs(left) - 1e-9:
             return None
