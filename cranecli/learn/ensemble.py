@@ -67,7 +67,9 @@ class EnsemblePlanner(LearnedPlanner):
         super().__init__(agents[0], {**meta, "config": config}, shield, landing)
         self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
         self.commit_moves = int(commit_moves)
-        self._commit = LidarShield(agents[0].cfg.env, commit_margin) if self.commit_moves else None
+        # Behind a lidar shield that asks more clearance, a held move (which skips the shield) keeps the shield's.
+        margin = commit_margin if shield_margin is None else max(commit_margin, shield_margin)
+        self._commit = LidarShield(agents[0].cfg.env, margin) if self.commit_moves else None
         self._op: int | None = None  # the operation of the previous decision in this episode
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
         decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
@@ -75,8 +77,8 @@ class EnsemblePlanner(LearnedPlanner):
         if self.commit_moves:
             decision += (", the previous decision's operation kept unless every member gains by the switch, "
                          "its move does not bring its joint closer to the goal's coordinate, or "
-                         f"the scan predicts it within {self._commit.required:g} m (or the shield's clearance, "
-                         f"where larger) of an obstacle over the next {self.commit_moves} moves")
+                         f"the scan predicts it within {self._commit.required:g} m of an obstacle over the next "
+                         f"{self.commit_moves} moves")
         self.decision = decision  # the getter adds the landing
 
     def reset(self, env: Any, obs: dict) -> None:
@@ -146,10 +148,6 @@ class EnsemblePlanner(LearnedPlanner):
         left = goal[op] - achieved[-1][op]  # to the goal's coordinate of the held joint
         if abs(left - command(self.action_mode, actions[keep], self._env).delta[op]) >= abs(left) - 1e-9:
             return None
-        # Behind a lidar shield that asks more clearance, a held move (which skips the shield) keeps the shield's.
-        check = self._commit
-        if self.shield is not None and self.shield.required > check.required:
-            check = self.shield
-        clear = check.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
-                                      self.commit_moves)
-        return keep if clear >= check.required else None
+        clear = self._commit.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
+                                             self.commit_moves)
+        return keep if clear >= self._commit.required else None
