@@ -190,9 +190,9 @@ def _decide_after_trolley(planner, gap, goal_ahead=20.0):
     return planner.decide(lidar, None, joints[None], goal)
 
 
-def _committed(member_run, moves=3):
+def _committed(member_run, moves=3, landing=None):
     return EnsemblePlanner([member_run / "members" / f for f in ("e001", "e002", "e003")], "min",
-                           commit_moves=moves, commit_margin=1.0)
+                           commit_moves=moves, commit_margin=1.0, landing=landing)
 
 
 def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_run):
@@ -212,13 +212,22 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     _stub_values(shielded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
     assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
-    # a held trolley move (2 m out) that does not bring the trolley closer to the goal's coordinate: it
-    # switches, whether the goal lies behind, level, or at or within half the move (the move passes it
-    # by as much as it is short, or more)
+    # a held trolley move (2 m out, landing cutting it at the goal's coordinate, but not below the speed
+    # floor's 0.4 m) that does not bring the trolley closer to the goal's coordinate: it switches, whether
+    # the goal lies behind, level, or within half the floor's move (the move passes it by as much as it is
+    # short, or more)
+    assert planner.landing
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
-    for goal_ahead in (-4.0, 0.0, 0.9, 1.0):
+    for goal_ahead in (0.3, 0.9, 1.0, 1.5):  # landed there, or 0.1 m past at the floor
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == TROLLEY
+    for goal_ahead in (-4.0, 0.0, 0.1, 0.2):
         assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
+    # without landing the whole 2 m move is judged: at or within half of it the goal is passed by as much
+    unlanded = _committed(member_run, landing=False)
+    _stub_values(unlanded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
+    for goal_ahead in (0.9, 1.0):
+        assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
     # the same, the held trolley moving in (away from the wall): held toward a goal further in, not out
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
     assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-6.0)[0] == TROLLEY
@@ -232,6 +241,21 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
     planner.reset(None, None)
     assert planner.decide(None, None, None, None)[0] == SLEW
+
+
+def test_commitment_finishes_a_joint_one_move_from_its_goal_whatever_the_members_say(member_run):
+    planner = _committed(member_run)
+    # every member gains by the switch, but the held trolley move (2 m) reaches the goal's coordinate: held
+    _stub_values(planner, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0])
+    for goal_ahead in (0.3, 1.5, 2.0):
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == TROLLEY
+    # a goal beyond this move, behind it, or a scan predicting the wall within 1.5 m: the members' switch
+    for gap, goal_ahead in ((12.0, 2.5), (12.0, 20.0), (12.0, -1.5), (5.0, 1.5)):
+        assert _decide_after_trolley(planner, gap=gap, goal_ahead=goal_ahead)[0] == SLEW
+    # moving in, toward a goal 1.5 m in: held; 2.5 m in: the switch
+    _stub_values(planner, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-1.5)[0] == TROLLEY
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-2.5)[0] == SLEW
 
 
 def test_commitment_holds_at_the_proposal_the_rule_scores_best(member_run):

@@ -119,8 +119,9 @@ class TrainConfig:
     # 88.2% (the last epoch's policy alone) to 90.3% on eight seeds (+2.1, [+1.0, +3.3] jointly).
     policy_members: int = 1
     # Commitment of the ensemble's decision (cranecli/learn/ensemble.py): a switch of operation that
-    # not every member gains by is not made while the held operation's move brings its joint closer to
-    # the goal's coordinate and, kept for the next commit_moves moves, stays commit_margin metres beyond
+    # not every member gains by (or any switch, where the held move reaches the goal's coordinate of its
+    # joint) is not made while the held operation's move brings its joint closer to the goal's
+    # coordinate and, kept for the next commit_moves moves, stays commit_margin metres beyond
     # the safety distance clear of what the scan sees. At decision time only (evaluation; the epoch-end
     # validation scores each epoch's own policy); 0: off (where an old config is read), and with one
     # member it changes nothing. The default profile's hybrid takes 3 (profile_config): on the eight

@@ -9,14 +9,17 @@ failures are their own or shared), and the last epochs' policies of one run
 
 Commitment (`commit_moves` > 0, TrainConfig.commit_moves): a decision that would switch from the
 operation of the previous one switches only when every member's critic gains by it (its best value
-of the new operation above its best value of the held one), when the held operation's move, at its
-best proposal's speed, would not bring its joint closer to the goal's coordinate of that joint, or
-when the held operation, kept at that speed for the next `commit_moves` moves, comes within the
-safety distance plus `commit_margin` of what the current scan sees (the lidar shield's geometry,
-world/safety.py). Otherwise it keeps the operation, at that proposal's speed. A switch the members
-disagree on is one the critic does not need to steer; one member always agrees with its own greedy
-choice, so with a single policy commitment changes nothing. Holding a move away from the goal (or
-past it) is what ran lifts out of time: the scan clear ahead, the members never all agreeing to leave.
+of the new operation above its best value of the held one) and the held move would not reach the
+goal's coordinate of its joint, when the held operation's move, at its best proposal's speed and as
+executed (landing cuts it at the goal's coordinate), would not bring its joint closer to that
+coordinate, or when the held operation, kept at that speed for the next `commit_moves` moves, comes
+within the safety distance plus `commit_margin` of what the current scan sees (the lidar shield's
+geometry, world/safety.py). Otherwise it keeps the operation, at that proposal's speed. A switch the
+members disagree on is one the critic does not need to steer; one member always agrees with its own
+greedy choice, so with a single policy commitment changes nothing. Holding a move away from the goal
+(or past it) is what ran lifts out of time: the scan clear ahead, the members never all agreeing to
+leave. A joint left one move short of its goal's coordinate is one the members come back to later;
+finishing it first kept more lifts (docs/experiments.md, "Commitment").
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..world.actions import command
+from ..world.actions import command, land
 from ..world.safety import LidarShield
 from .config import TrainConfig
 from .policy import LearnedPlanner, load_agent
@@ -75,8 +78,9 @@ class EnsemblePlanner(LearnedPlanner):
         decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
                     "each member's proposals")
         if self.commit_moves:
-            decision += (", the previous decision's operation kept unless every member gains by the switch, "
-                         "its move does not bring its joint closer to the goal's coordinate, or "
+            decision += (", the previous decision's operation kept unless every member gains by the switch "
+                         "and its move does not reach the goal's coordinate, its move does not bring its joint "
+                         "closer to the goal's coordinate, or "
                          f"the scan predicts it within {self._commit.required:g} m of an obstacle over the next "
                          f"{self.commit_moves} moves")
         self.decision = decision  # the getter adds the landing
@@ -138,15 +142,20 @@ class EnsemblePlanner(LearnedPlanner):
         if self._commit is None or op is None or new == op:
             return None
         m = len(self.members)
-        best = values[:, : 3 * m].reshape(m, m, 3).max(axis=1)  # tier 0: (members, operations)
-        if np.all(best[:, new] > best[:, op]):
-            return None
         keep = 3 * int(np.argmax(scores[: 3 * m].reshape(m, 3)[:, op])) + op
-        # The move is judged at its full length, before landing cuts it (act): within half a move of the
-        # goal's coordinate the hold is released and the members' rule decides. A move passing the goal by
-        # exactly as much as it is short is no closer (the 1e-9 keeps rounding from calling it closer).
         left = goal[op] - achieved[-1][op]  # to the goal's coordinate of the held joint
-        if abs(left - command(self.action_mode, actions[keep], self._env).delta[op]) >= abs(left) - 1e-9:
+        full = command(self.action_mode, actions[keep], self._env).delta[op]
+        # The move is judged as act() executes it: with landing, a move toward the goal is cut at the goal's
+        # coordinate (but not below the speed floor, which can pass a goal closer than that). A move passing
+        # the goal by exactly as much as it is short is no closer (the 1e-9 keeps rounding from calling it so).
+        move = land(self.action_mode, actions[keep], achieved[-1], goal, self._env) if self.landing else actions[keep]
+        if abs(left - command(self.action_mode, move, self._env).delta[op]) >= abs(left) - 1e-9:
+            return None
+        # A joint this move brings to its goal's coordinate is finished before the switch, whatever the
+        # members say: left one move short, the members come back to it later (a return).
+        finishes = full * left > 0 and abs(left) <= abs(full) + 1e-9
+        best = values[:, : 3 * m].reshape(m, m, 3).max(axis=1)  # tier 0: (members, operations)
+        if not finishes and np.all(best[:, new] > best[:, op]):
             return None
         clear = self._commit.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
                                              self.commit_moves)
