@@ -258,6 +258,25 @@ def test_commitment_finishes_a_joint_one_move_from_its_goal_whatever_the_members
     assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-2.5)[0] == SLEW
 
 
+def test_commitment_finishes_a_slew_one_move_from_its_goal(member_run):
+    from test_shield import wall_scene
+
+    planner = _committed(member_run)
+    # every member gains by leaving the slew for the trolley; each proposal's slew move is its speed
+    # (1/6 for the held one, the first of equal values) at the floor of 0.2 of the 3-degree max step
+    _stub_values(planner, trolley=[3.0, 3.0, 3.0], slew=[2.0, 2.0, 2.0])
+    scene, joints = wall_scene(12.0)
+    try:
+        lidar = (scene.scan(joints) / planner._max_range).reshape(1, -1)
+    finally:
+        scene.close()
+    move = 0.2 * planner._env.crane.max_step[SLEW]
+    for ahead, op in ((0.9 * move, SLEW), (-0.9 * move, TROLLEY), (1.5 * move, TROLLEY)):
+        planner._op = SLEW
+        goal = joints + np.array([ahead, 0.0, 0.0])
+        assert planner.decide(lidar, None, joints[None], goal)[0] == op
+
+
 def test_commitment_holds_at_the_proposal_the_rule_scores_best(member_run):
     planner = _committed(member_run)
     _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.5, 2.5, 2.5], proposals=[0.0, 0.7, 0.2])
