@@ -125,8 +125,8 @@ class TrainConfig:
     # the safety distance clear of what the scan sees. At decision time only (evaluation; the epoch-end
     # validation scores each epoch's own policy); 0: off (where an old config is read), and with one
     # member it changes nothing. The default profile's hybrid takes 3 (profile_config): on the eight
-    # trainings of the nine-member default, 4.37 switches per solved suite trial against 6.48, success
-    # 92.0% against 91.5% (+0.5, [-0.6, +1.5] with the seeds drawn jointly; docs/experiments.md,
+    # trainings of the nine-member default, 4.11 switches per solved suite trial against 6.48, success
+    # 91.9% against 91.5% (+0.4, [-0.7, +1.5] with the seeds drawn jointly; docs/experiments.md,
     # "Commitment", 2026-12-25).
     commit_moves: int = 0
     commit_margin: float = 1.0
