@@ -19,7 +19,7 @@ members disagree on is one the critic does not need to steer; one member always 
 greedy choice, so with a single policy commitment changes nothing. Holding a move away from the goal
 (or past it) is what ran lifts out of time: the scan clear ahead, the members never all agreeing to
 leave. A joint left one move short of its goal's coordinate is one the members come back to later;
-finishing it first kept more lifts (docs/experiments.md, "Commitment").
+finishing it first makes fewer switches at the same success (docs/experiments.md, "Commitment").
 """
 
 from __future__ import annotations
