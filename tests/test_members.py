@@ -262,8 +262,8 @@ def test_commitment_finishes_a_slew_one_move_from_its_goal(member_run):
     from test_shield import wall_scene
 
     planner = _committed(member_run)
-    # every member gains by leaving the slew for the trolley; each proposal's slew move is its speed
-    # (1/6 for the held one, the first of equal values) at the floor of 0.2 of the 3-degree max step
+    # every member gains by leaving the slew for the trolley; the held proposal is the first of equal
+    # values, whose slew speed 1/6 moves the floor's 0.2 of the 3-degree max step
     _stub_values(planner, trolley=[3.0, 3.0, 3.0], slew=[2.0, 2.0, 2.0])
     scene, joints = wall_scene(12.0)
     try:

@@ -87,9 +87,9 @@ def eval_(
         show_default=False)] = None,
     commit_moves: Annotated[Optional[int], typer.Option(
         help="Commitment of a --policy of several members (policy_members above 1): keep the previous "
-             "decision's operation unless every member's critic gains by the switch (and its move does not "
-             "reach the goal's coordinate), its move does not bring its joint closer to the goal's coordinate, "
-             "or the scan predicts it comes within the safety "
+             "decision's operation unless every member's critic gains by the switch (and the held move does not "
+             "reach the goal's coordinate of its joint), the held move as executed does not bring its joint "
+             "closer to that coordinate, or the scan predicts it comes within the safety "
              "distance plus the run's commit_margin (1 m by default) of an obstacle over the next this many "
              "moves; 0 turns it off. Default: as the policy was trained. Part of the "
              "evaluation's identity (summary.json's policy.decision).",

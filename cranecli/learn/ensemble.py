@@ -79,8 +79,8 @@ class EnsemblePlanner(LearnedPlanner):
                     "each member's proposals")
         if self.commit_moves:
             decision += (", the previous decision's operation kept unless every member gains by the switch "
-                         "and its move does not reach the goal's coordinate, its move does not bring its joint "
-                         "closer to the goal's coordinate, or "
+                         "and the held move does not reach the goal's coordinate, the held move as executed does "
+                         "not bring its joint closer to the goal's coordinate, or "
                          f"the scan predicts it within {self._commit.required:g} m of an obstacle over the next "
                          f"{self.commit_moves} moves")
         self.decision = decision  # the getter adds the landing
@@ -151,8 +151,9 @@ class EnsemblePlanner(LearnedPlanner):
         move = land(self.action_mode, actions[keep], achieved[-1], goal, self._env) if self.landing else actions[keep]
         if abs(left - command(self.action_mode, move, self._env).delta[op]) >= abs(left) - 1e-9:
             return None
-        # A joint this move brings to its goal's coordinate is finished before the switch, whatever the
-        # members say: left one move short, the members come back to it later (a return).
+        # A joint this move reaches the goal's coordinate of (landing stops it there; without landing it may
+        # pass by up to half a move) is finished before the switch, whatever the members say: left one move
+        # short, the members come back to it later (a return).
         finishes = full * left > 0 and abs(left) <= abs(full) + 1e-9
         best = values[:, : 3 * m].reshape(m, m, 3).max(axis=1)  # tier 0: (members, operations)
         if not finishes and np.all(best[:, new] > best[:, op]):
