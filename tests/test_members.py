@@ -173,19 +173,23 @@ def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0):
     planner.member_values = lambda *_: (actions, values.reshape(m, -1), np.repeat([0, 1], 3 * m))
 
 
-def _decide_after_trolley(planner, gap, goal_ahead=20.0):
-    """The decision after a trolley move, the load `gap` m short of test_shield's wall and the goal's
-    trolley coordinate `goal_ahead` m further out (beyond the wall, within the trolley's range, unless
-    said)."""
+def _wall_lidar(planner, gap):
+    """(lidar window, joints): the planner's scan of test_shield's wall `gap` m ahead of the load."""
     from test_shield import wall_scene
 
     scene, joints = wall_scene(gap)
     try:
-        scan = scene.scan(joints)
+        return (scene.scan(joints) / planner._max_range).reshape(1, -1), joints
     finally:
         scene.close()
+
+
+def _decide_after_trolley(planner, gap, goal_ahead=20.0):
+    """The decision after a trolley move, the load `gap` m short of test_shield's wall and the goal's
+    trolley coordinate `goal_ahead` m further out (beyond the wall, within the trolley's range, unless
+    said)."""
+    lidar, joints = _wall_lidar(planner, gap)
     planner._op = TROLLEY  # the previous decision's operation
-    lidar = (scan / planner._max_range).reshape(1, -1)
     goal = joints + np.array([0.0, goal_ahead, 0.0])
     return planner.decide(lidar, None, joints[None], goal)
 
@@ -259,17 +263,11 @@ def test_commitment_finishes_a_joint_one_move_from_its_goal_whatever_the_members
 
 
 def test_commitment_finishes_a_slew_one_move_from_its_goal(member_run):
-    from test_shield import wall_scene
-
     planner = _committed(member_run)
     # every member gains by leaving the slew for the trolley; the held proposal is the first of equal
     # values, whose slew speed 1/6 moves the floor's 0.2 of the 3-degree max step
     _stub_values(planner, trolley=[3.0, 3.0, 3.0], slew=[2.0, 2.0, 2.0])
-    scene, joints = wall_scene(12.0)
-    try:
-        lidar = (scene.scan(joints) / planner._max_range).reshape(1, -1)
-    finally:
-        scene.close()
+    lidar, joints = _wall_lidar(planner, 12.0)
     move = 0.2 * planner._env.crane.max_step[SLEW]
     for ahead, op in ((0.9 * move, SLEW), (-0.9 * move, TROLLEY), (1.5 * move, TROLLEY)):
         planner._op = SLEW

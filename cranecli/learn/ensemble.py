@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..world.actions import command, land
+from ..world.actions import command
 from ..world.safety import LidarShield
 from .config import TrainConfig
 from .policy import LearnedPlanner, load_agent
@@ -148,7 +148,7 @@ class EnsemblePlanner(LearnedPlanner):
         # The move is judged as act() executes it: with landing, a move toward the goal is cut at the goal's
         # coordinate (but not below the speed floor, which can pass a goal closer than that). A move passing
         # the goal by exactly as much as it is short is no closer (the 1e-9 keeps rounding from calling it so).
-        move = land(self.action_mode, actions[keep], achieved[-1], goal, self._env) if self.landing else actions[keep]
+        move = self.executed(actions[keep], achieved[-1], goal)
         if abs(left - command(self.action_mode, move, self._env).delta[op]) >= abs(left) - 1e-9:
             return None
         # A joint this move reaches the goal's coordinate of (landing stops it there; without landing it may

@@ -177,8 +177,11 @@ class LearnedPlanner:
             self.history.push(obs)
         self._started = True
         lidar, state, achieved, goal = self.history.window()
-        action = self.decide(lidar, state, achieved, goal)
-        return land(self.action_mode, action, achieved[-1], goal, self._env) if self.landing else action
+        return self.executed(self.decide(lidar, state, achieved, goal), achieved[-1], goal)
+
+    def executed(self, action: Any, joints: np.ndarray, goal: np.ndarray) -> Any:
+        """The action as act() hands it to the env: landed at the goal's coordinates where the planner lands."""
+        return land(self.action_mode, action, joints, goal, self._env) if self.landing else action
 
     def decide(self, lidar, state, achieved, goal) -> Any:
         """The action for this history window: the greedy one, or the shield's pick among the
