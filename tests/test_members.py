@@ -155,9 +155,10 @@ def test_a_policy_naming_bad_members_is_one_sentence(member_run, tiny_set, tmp_p
 SLEW, TROLLEY = 0, 1
 
 
-def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0):
+def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0, slew_proposals=None):
     """Make planner.member_values give member j value trolley[j] for the trolley and slew[j] for the
-    slew at every tier-0 proposal (or trolley[j] + proposals[p] at proposal p), and -9 elsewhere. Each
+    slew at every tier-0 proposal (or trolley[j] + proposals[p], slew[j] + slew_proposals[p] at proposal
+    p), and -9 elsewhere. Each
     tier-0 proposal's trolley speed is `trolley_speed` (+1: toward the wall of test_shield.wall_scene),
     its hoist speed +1, its slew speed its own."""
     m = len(planner.members)
@@ -169,15 +170,17 @@ def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0):
     values = np.full((m, 2 * m, 3), -9.0)
     for p in range(m):
         values[:, p, TROLLEY] = np.asarray(trolley) + (0.0 if proposals is None else proposals[p])
-        values[:, p, SLEW] = slew
+        values[:, p, SLEW] = np.asarray(slew) + (0.0 if slew_proposals is None else slew_proposals[p])
     planner.member_values = lambda *_: (actions, values.reshape(m, -1), np.repeat([0, 1], 3 * m))
 
 
-def _wall_lidar(planner, gap):
-    """(lidar window, joints): the planner's scan of test_shield's wall `gap` m ahead of the load."""
+def _wall_lidar(planner, gap, slew=0.0):
+    """(lidar window, joints): the planner's scan of test_shield's wall `gap` m ahead of the load (the
+    slew turned to `slew` rad: away from the wall, beyond the lidar's reach at 1 rad)."""
     from test_shield import wall_scene
 
     scene, joints = wall_scene(gap)
+    joints[0] = slew
     try:
         return (scene.scan(joints) / planner._max_range).reshape(1, -1), joints
     finally:
@@ -264,15 +267,20 @@ def test_commitment_finishes_a_joint_one_move_from_its_goal_whatever_the_members
 
 def test_commitment_finishes_a_slew_one_move_from_its_goal(member_run):
     planner = _committed(member_run)
-    # every member gains by leaving the slew for the trolley; the held proposal is the first of equal
-    # values, whose slew speed 1/6 moves the floor's 0.2 of the 3-degree max step
-    _stub_values(planner, trolley=[3.0, 3.0, 3.0], slew=[2.0, 2.0, 2.0])
-    lidar, joints = _wall_lidar(planner, 12.0)
-    move = 0.2 * planner._env.crane.max_step[SLEW]
-    for ahead, op in ((0.9 * move, SLEW), (-0.9 * move, TROLLEY), (1.5 * move, TROLLEY)):
-        planner._op = SLEW
-        goal = joints + np.array([ahead, 0.0, 0.0])
-        assert planner.decide(lidar, None, joints[None], goal)[0] == op
+    # every member gains by leaving the slew for the trolley; the slew starts mid-range (1 rad, both
+    # goals below inside its range) with the scan clear
+    lidar, joints = _wall_lidar(planner, 12.0, slew=1.0)
+    assert np.all(lidar == 1.0)
+    max_step = planner._env.crane.max_step[SLEW]
+    # held at the first of equal values, whose slew speed 1/6 moves the floor's 0.2 of the max step (a goal
+    # within half of it is passed by as much as it is short: no closer); and at proposal 2 (speed 1/2), the
+    # best: a move above the floor, which landing cuts at a goal down to the floor
+    for slew_proposals, move, near in ((None, 0.2 * max_step, 0.6), ([0.0, 0.0, 0.5], 0.5 * max_step, 0.45)):
+        _stub_values(planner, trolley=[3.0, 3.0, 3.0], slew=[2.0, 2.0, 2.0], slew_proposals=slew_proposals)
+        for ahead, op in ((0.9 * move, SLEW), (near * move, SLEW), (-0.9 * move, TROLLEY), (1.5 * move, TROLLEY)):
+            planner._op = SLEW
+            goal = joints + np.array([ahead, 0.0, 0.0])
+            assert planner.decide(lidar, None, joints[None], goal)[0] == op, (move, ahead)
 
 
 def test_commitment_holds_at_the_proposal_the_rule_scores_best(member_run):
