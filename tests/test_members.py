@@ -152,54 +152,68 @@ def test_a_policy_naming_bad_members_is_one_sentence(member_run, tiny_set, tmp_p
 
 # --------------------------------------------------------------------------- commitment
 
-SLEW, TROLLEY = 0, 1
+SLEW, TROLLEY, HOIST = 0, 1, 2
 
 
-def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0, slew_proposals=None):
-    """Make planner.member_values give member j value trolley[j] for the trolley and slew[j] for the
-    slew at every tier-0 proposal (or trolley[j] + proposals[p], slew[j] + slew_proposals[p] at proposal
-    p), and -9 elsewhere. Each
-    tier-0 proposal's trolley speed is `trolley_speed` (+1: toward the wall of test_shield.wall_scene),
-    its hoist speed +1, its slew speed its own."""
+def _stub(planner, values, speeds=None, proposals=None):
+    """Make planner.member_values give member j value values[k][j] for operation k at every tier-0
+    proposal (plus proposals[k][p] at proposal p where given), and -9 for the other operations and tier 1.
+    Each tier-0 proposal's speed of joint k is speeds[k] (default: trolley +1, toward the wall of
+    test_shield.wall_scene; hoist +1, rising), its slew speed its own unless given."""
     m = len(planner.members)
     xs = np.ones((2 * m, 3), np.float32)
-    xs[:, TROLLEY] = trolley_speed
     xs[:, SLEW] = np.arange(1, 2 * m + 1) / (2 * m)  # each proposal's own slew speed: the pick can be told
+    for k, speed in (speeds or {}).items():
+        xs[:, k] = speed
     xs[m:] *= -1
     actions = [(k, xs[p]) for p in range(2 * m) for k in range(3)]
-    values = np.full((m, 2 * m, 3), -9.0)
-    for p in range(m):
-        values[:, p, TROLLEY] = np.asarray(trolley) + (0.0 if proposals is None else proposals[p])
-        values[:, p, SLEW] = np.asarray(slew) + (0.0 if slew_proposals is None else slew_proposals[p])
-    planner.member_values = lambda *_: (actions, values.reshape(m, -1), np.repeat([0, 1], 3 * m))
+    table = np.full((m, 2 * m, 3), -9.0)
+    for k, v in values.items():
+        for p in range(m):
+            table[:, p, k] = np.asarray(v) + (0.0 if proposals is None or k not in proposals else proposals[k][p])
+    planner.member_values = lambda *_: (actions, table.reshape(m, -1), np.repeat([0, 1], 3 * m))
 
 
-def _wall_lidar(planner, gap, slew=0.0):
-    """(lidar window, joints): the planner's scan of test_shield's wall `gap` m ahead of the load (the
-    slew turned to `slew` rad: away from the wall, beyond the lidar's reach at 1 rad)."""
+def _stub_values(planner, trolley, slew, proposals=None, trolley_speed=1.0):
+    """_stub with trolley[j] and slew[j] (proposals added to the trolley's)."""
+    _stub(planner, {TROLLEY: trolley, SLEW: slew}, {TROLLEY: trolley_speed},
+          None if proposals is None else {TROLLEY: proposals})
+
+
+def _wall_lidar(planner, gap, slew=0.0, height=2.0):
+    """(lidar window, joints): the planner's scan of test_shield's wall (8 m high) `gap` m ahead of the
+    load, the load `height` m up (the slew turned to `slew` rad: away from the wall, beyond the lidar's
+    reach at 1 rad)."""
     from test_shield import wall_scene
 
     scene, joints = wall_scene(gap)
-    joints[0] = slew
+    joints[0], joints[2] = slew, height
     try:
         return (scene.scan(joints) / planner._max_range).reshape(1, -1), joints
     finally:
         scene.close()
 
 
-def _decide_after_trolley(planner, gap, goal_ahead=20.0):
-    """The decision after a trolley move, the load `gap` m short of test_shield's wall and the goal's
-    trolley coordinate `goal_ahead` m further out (beyond the wall, within the trolley's range, unless
-    said)."""
-    lidar, joints = _wall_lidar(planner, gap)
-    planner._op = TROLLEY  # the previous decision's operation
-    goal = joints + np.array([0.0, goal_ahead, 0.0])
+def _decide_after(planner, op, gap, ahead, height=2.0):
+    """The decision after a move of operation `op`, the load `gap` m short of test_shield's wall and
+    `height` m up, the goal's coordinate of joint `op` `ahead` further (m; the goal's other coordinates
+    the load's)."""
+    lidar, joints = _wall_lidar(planner, gap, height=height)
+    planner._op = op  # the previous decision's operation
+    goal = joints.copy()
+    goal[op] += ahead
     return planner.decide(lidar, None, joints[None], goal)
 
 
-def _committed(member_run, moves=3, landing=None):
+def _decide_after_trolley(planner, gap, goal_ahead=20.0):
+    """_decide_after the trolley, the goal's trolley coordinate `goal_ahead` m further out (beyond the wall,
+    within the trolley's range, unless said)."""
+    return _decide_after(planner, TROLLEY, gap, goal_ahead)
+
+
+def _committed(member_run, moves=3, landing=None, rule="vote"):
     return EnsemblePlanner([member_run / "members" / f for f in ("e001", "e002", "e003")], "min",
-                           commit_moves=moves, commit_margin=1.0, landing=landing)
+                           commit_moves=moves, commit_margin=1.0, landing=landing, commit_rule=rule)
 
 
 def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_run):
@@ -276,8 +290,112 @@ def test_commitment_finishes_a_slew_one_move_from_its_goal(member_run):
     # within half of it is passed by as much as it is short: no closer); and at proposal 2 (speed 1/2), the
     # best: a move above the floor, which landing cuts at a goal down to the floor
     for slew_proposals, move, near in ((None, 0.2 * max_step, 0.6), ([0.0, 0.0, 0.5], 0.5 * max_step, 0.45)):
-        _stub_values(planner, trolley=[3.0, 3.0, 3.0], slew=[2.0, 2.0, 2.0], slew_proposals=slew_proposals)
+        _stub(planner, {TROLLEY: [3.0, 3.0, 3.0], SLEW: [2.0, 2.0, 2.0]},
+              proposals=None if slew_proposals is None else {SLEW: slew_proposals})
         for ahead, op in ((0.9 * move, SLEW), (near * move, SLEW), (-0.9 * move, TROLLEY), (1.5 * move, TROLLEY)):
+            planner._op = SLEW
+            goal = joints + np.array([ahead, 0.0, 0.0])
+            assert planner.decide(lidar, None, joints[None], goal)[0] == op, (move, ahead)
+
+
+def test_finish_holds_a_trolley_toward_its_goal_whatever_the_members_say(member_run):
+    planner = _committed(member_run, rule="finish")
+    # the members split on the switch (the worst member values the slew 2, the trolley 1: the greedy rule
+    # switches; member 1 loses by it) or all gain by it: the trolley approaching its goal is held
+    for trolley in ([1.0, 3.0, 1.0], [1.0, 1.5, 1.0]):
+        _stub_values(planner, trolley=trolley, slew=[2.0, 2.0, 2.0])
+        assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY  # 3 moves of 2 m stay 6 m clear
+        # the held trolley would come within 1.5 m of the wall in its next 3 moves: it switches
+        assert _decide_after_trolley(planner, gap=5.0)[0] == SLEW
+    # behind a shield asking more clearance than the commitment's, the shield's clearance decides
+    shielded = EnsemblePlanner([member_run / "members" / f for f in ("e001", "e002", "e003")], "min",
+                               shield_margin=6.0, commit_moves=3, commit_margin=1.0, commit_rule="finish")
+    _stub_values(shielded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
+    assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
+    # a held trolley move (2 m out, landing cutting it at the goal's coordinate, but not below the speed
+    # floor's 0.4 m) that does not bring the trolley closer to the goal's coordinate: it switches, whether
+    # the goal lies behind, level, or within half the floor's move (the move passes it by as much as it is
+    # short, or more)
+    assert planner.landing
+    for goal_ahead in (0.3, 0.9, 1.0, 1.5, 2.5):  # landed there, or 0.1 m past at the floor
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == TROLLEY
+    for goal_ahead in (-4.0, 0.0, 0.1, 0.2):
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
+    # without landing the whole 2 m move is judged: at or within half of it the goal is passed by as much
+    unlanded = _committed(member_run, landing=False, rule="finish")
+    _stub_values(unlanded, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
+    for goal_ahead in (0.9, 1.0):
+        assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
+    # the same, the held trolley moving in (away from the wall): held toward a goal further in, not out
+    _stub_values(planner, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-6.0)[0] == TROLLEY
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=6.0)[0] == SLEW
+    # no commitment, or the episode's first decision: the greedy rule's switch
+    plain = _committed(member_run, moves=0)
+    _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(plain, gap=12.0)[0] == SLEW
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY
+    planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
+    planner.reset(None, None)
+    assert planner.decide(None, None, None, None)[0] == SLEW
+
+
+def test_both_rules_let_the_members_stop_a_hoist_unless_it_finishes(member_run):
+    for rule in ("vote", "finish"):
+        _the_members_stop_a_hoist_unless_it_finishes(_committed(member_run, rule=rule))
+
+
+def _the_members_stop_a_hoist_unless_it_finishes(planner):
+    for speed, sign in ((1.0, 1.0), (-1.0, -1.0)):  # rising toward a goal above, lowering toward one below
+        # the members split: held
+        _stub(planner, {HOIST: [1.0, 3.0, 1.0], SLEW: [2.0, 2.0, 2.0]}, {HOIST: speed})
+        assert _decide_after(planner, HOIST, 12.0, sign * 6.0, height=10.0)[0] == HOIST
+        # every member gains by the switch: held where this move (2 m) reaches the goal's height, else the
+        # switch; a goal behind the move: the switch
+        _stub(planner, {HOIST: [1.0, 1.5, 1.0], SLEW: [2.0, 2.0, 2.0]}, {HOIST: speed})
+        for ahead in (0.3, 1.5, 2.0):
+            assert _decide_after(planner, HOIST, 12.0, sign * ahead, height=10.0)[0] == HOIST
+        for ahead in (2.5, 6.0, -1.5):
+            assert _decide_after(planner, HOIST, 12.0, sign * ahead, height=10.0)[0] == SLEW
+
+
+def test_finish_keeps_a_rise_above_the_goal_until_the_way_ahead_is_clear(member_run):
+    planner = _committed(member_run, rule="finish")
+    # the load rising away from a goal 2 m below; every member gains by turning to the trolley toward the
+    # wall; rising keeps 5 m and more from the wall
+    _stub(planner, {HOIST: [1.0, 1.0, 1.0], TROLLEY: [3.0, 3.0, 3.0]})
+    for gap, op in ((5.0, HOIST), (10.0, HOIST), (14.0, TROLLEY)):  # 6 moves of 2 m: clear of 1.5 m at 14 m only
+        assert _decide_after(planner, HOIST, gap, -2.0)[0] == op, gap
+    # a rise past the hoist's top (45 m): the switch; lowering away from a goal above: the switch
+    assert _decide_after(planner, HOIST, 5.0, -2.0, height=44.0)[0] == TROLLEY
+    _stub(planner, {HOIST: [1.0, 1.0, 1.0], TROLLEY: [3.0, 3.0, 3.0]}, {HOIST: -1.0})
+    assert _decide_after(planner, HOIST, 5.0, 2.0, height=10.0)[0] == TROLLEY
+    # the vote rule, or no commitment: the switch
+    for other in (_committed(member_run), _committed(member_run, moves=0)):
+        _stub(other, {HOIST: [1.0, 1.0, 1.0], TROLLEY: [3.0, 3.0, 3.0]})
+        assert _decide_after(other, HOIST, 5.0, -2.0)[0] == TROLLEY
+
+
+def test_finish_holds_a_slew_toward_its_goal(member_run):
+    planner = _committed(member_run, rule="finish")
+    # every member gains by leaving the slew for the trolley; the slew starts mid-range (1 rad, both
+    # goals below inside its range) with the scan clear
+    lidar, joints = _wall_lidar(planner, 12.0, slew=1.0)
+    assert np.all(lidar == 1.0)
+    max_step = planner._env.crane.max_step[SLEW]
+    # held at the first of equal values, whose slew speed 1/6 moves the floor's 0.2 of the max step (a goal
+    # within half of it is passed by as much as it is short: no closer); and at proposal 2 (speed 1/2), the
+    # best: a move above the floor, which landing cuts at a goal down to the floor
+    floor = ((0.9, SLEW), (0.6, SLEW), (1.5, SLEW), (0.4, TROLLEY), (-0.9, TROLLEY))
+    above = ((0.9, SLEW), (0.45, SLEW), (1.5, SLEW), (-0.9, TROLLEY))
+    for slew_proposals, move, cases in ((None, 0.2 * max_step, floor), ([0.0, 0.0, 0.5], 0.5 * max_step, above)):
+        _stub(planner, {TROLLEY: [3.0, 3.0, 3.0], SLEW: [2.0, 2.0, 2.0]},
+              proposals=None if slew_proposals is None else {SLEW: slew_proposals})
+        for share, op in cases:
+            ahead = share * move
             planner._op = SLEW
             goal = joints + np.array([ahead, 0.0, 0.0])
             assert planner.decide(lidar, None, joints[None], goal)[0] == op, (move, ahead)
@@ -344,4 +462,45 @@ def test_eval_commit_moves_is_refused_for_one_policy_and_for_a_planner(tiny_set,
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
     res = runner.invoke(app, ["eval", "--planner", "grid", "--worlds", str(tiny_set / "test"), "--trials", "1",
                               "--commit-moves", "3", "--run-name", str(tmp_path / "grid")])
-    assert res.exit_code != 0 and "--commit-moves is for a learned --policy" in res.output
+    assert res.exit_code != 0 and "--commit-moves and --commit-rule are for a learned --policy" in res.output
+    res = runner.invoke(app, ["eval", "--policy", str(run), "--worlds", str(tiny_set / "test"), "--trials", "1",
+                              "--commit-rule", "finish"])
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    assert "--commit-rule is for runs trained with policy_members above 1" in " ".join(res.output.split())
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
+def test_eval_commit_rule_sets_the_rule_and_is_part_of_the_identity(member_run, tiny_set, tmp_path):
+    run = tmp_path / "copy"
+    shutil.copytree(member_run, run)
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    args = ["eval", "--policy", str(run), "--worlds", str(tiny_set / "test"), "--trials", "2", "--workers", "1"]
+    # a rule without commitment (the run commits to no move), or a rule crane does not have: one sentence each
+    for extra, words in ((["--commit-rule", "finish"], "commits to no move: give --commit-moves too"),
+                         (["--commit-moves", "3", "--commit-rule", "hold"], "--commit-rule must be one of vote, finish")):
+        res = runner.invoke(app, args + extra)
+        assert res.exit_code != 0 and "Traceback" not in res.output
+        assert words in " ".join(res.output.split())
+        assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    res = runner.invoke(app, args + ["--commit-moves", "3", "--commit-rule", "finish"])
+    assert res.exit_code == 0, res.output
+    summary = (run / "eval" / "summary.json").read_bytes()
+    decision = json.loads(summary)["policy"]["decision"]
+    assert "kept while its move as executed brings its joint closer" in decision and "over 6 moves" in decision
+    assert json.loads(summary)["policy"]["config"]["commit_rule"] == "finish"
+    # the vote rule is another evaluation, not replaced silently; the same flags again are the same one
+    res = runner.invoke(app, args + ["--commit-moves", "3"])
+    assert res.exit_code != 0 and "other inputs" in res.output and "Traceback" not in res.output
+    assert (run / "eval" / "summary.json").read_bytes() == summary
+    assert runner.invoke(app, args + ["--commit-moves", "3", "--commit-rule", "finish"]).exit_code == 0
+
+
+def test_commit_rule_is_refused_without_commitment_and_outside_its_rules():
+    cfg = profile_config("default")
+    assert cfg.commit_rule == "vote" and validate(apply_overrides(cfg, ["commit_rule=finish"])).commit_rule == "finish"
+    with pytest.raises(ValueError, match="commit_rule=finish is a rule of commitment"):
+        validate(apply_overrides(cfg, ["commit_rule=finish", "commit_moves=0"]))
+    with pytest.raises(ValueError, match="commit_rule"):
+        validate(apply_overrides(cfg, ["commit_rule=hold"]))
+    with pytest.raises(ValueError, match="commit_rule 'hold' is not one of vote, finish"):
+        EnsemblePlanner([], "min", commit_rule="hold")

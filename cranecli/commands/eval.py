@@ -94,6 +94,13 @@ def eval_(
              "moves; 0 turns it off. Default: as the policy was trained. Part of the "
              "evaluation's identity (summary.json's policy.decision).",
         min=0, max=1000, show_default=False)] = None,
+    commit_rule: Annotated[Optional[str], typer.Option(
+        help="Which switches the commitment of a --policy of several members holds back: `vote` (the default "
+             "profile's: the above) or `finish`: a slew or trolley approaching its goal's coordinate is held "
+             "whatever the members say (the scan still releases it), and a hoist rising at or above the goal's "
+             "height is held while the move the members turn to is predicted within the clearance over six "
+             "moves. Default: as the policy was trained. Part of the evaluation's identity.",
+        show_default=False)] = None,
     force: Annotated[bool, typer.Option(
         "--force", help="Replace an existing evaluation made from other inputs (another policy, "
                         "world set, trial count, seed or option). The same inputs refresh it without.")
@@ -109,14 +116,19 @@ def eval_(
     if policy:
         if run_name is not None:
             raise CraneError("--run-name is for --planner; a policy's results go to its own run folder")
-        targets = [(p, PolicyFactory(str(p), shield, landing, commit_moves)) for p in policy]
+        from ..learn.config import COMMIT_RULES
+
+        if commit_rule is not None and commit_rule not in COMMIT_RULES:
+            raise CraneError(f"--commit-rule must be one of {', '.join(COMMIT_RULES)}, got {commit_rule!r}")
+        targets = [(p, PolicyFactory(str(p), shield, landing, commit_moves, commit_rule)) for p in policy]
     else:
         if shield is not None:
             raise CraneError("--shield is for a learned --policy; the grid planner knows the site")
         if landing is not None:
             raise CraneError("--landing / --no-landing are for a learned --policy; a --planner decides its own moves")
-        if commit_moves is not None:
-            raise CraneError("--commit-moves is for a learned --policy; a --planner decides its own moves")
+        if commit_moves is not None or commit_rule is not None:
+            raise CraneError("--commit-moves and --commit-rule are for a learned --policy; a --planner decides "
+                             "its own moves")
         default = Path("runs") / planner.rpartition(":")[2].replace(".", "-")
         targets = [(run_name or default, reference_planner_factory(planner))]
     kind = eval_folder_name(suite is not None, shield is not None)

@@ -76,13 +76,14 @@ SPEED_COLUMNS = ("speed_slew", "speed_trolley", "speed_hoist")
 
 
 def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None,
-                        landing: bool | None = None, commit_moves: int | None = None) -> Planner:
+                        landing: bool | None = None, commit_moves: int | None = None,
+                        commit_rule: str | None = None) -> Planner:
     """The trained policy of a run, via `cranecli.learn.policy.load_policy`, or a CraneError.
 
     `shield_margin`: put the lidar shield (world/safety.py) in front of it, keeping this many
     metres beyond the safety distance. `landing`: cut moves toward the goal at its coordinate or not,
-    against the policy's own setting (None: as trained). `commit_moves`: the ensemble's commitment
-    (TrainConfig.commit_moves) against the policy's own (None: as trained)."""
+    against the policy's own setting (None: as trained). `commit_moves`, `commit_rule`: the ensemble's
+    commitment (TrainConfig.commit_moves, commit_rule) against the policy's own (None: as trained)."""
     run_dir = Path(run_dir)
     try:  # import_module honours sys.modules, so a test (or plugin) may stand in for the learner
         policy_files = importlib.import_module("cranecli.learn.policy")
@@ -101,7 +102,7 @@ def load_learned_policy(run_dir: str | Path, shield_margin: float | None = None,
     file_error = getattr(policy_files, "PolicyFileError", CraneError)
     # the plain call passes no options: a stand-in learner need not know the shield or the landing
     options = {k: v for k, v in (("shield_margin", shield_margin), ("landing", landing),
-                                 ("commit_moves", commit_moves)) if v is not None}
+                                 ("commit_moves", commit_moves), ("commit_rule", commit_rule)) if v is not None}
     try:
         return policy_files.load_policy(run_dir, **options)
     except CraneError:
@@ -118,9 +119,11 @@ class PolicyFactory:
     shield_margin: float | None = None
     landing: bool | None = None
     commit_moves: int | None = None
+    commit_rule: str | None = None
 
     def __call__(self) -> Planner:
-        return load_learned_policy(self.run_dir, self.shield_margin, self.landing, self.commit_moves)
+        return load_learned_policy(self.run_dir, self.shield_margin, self.landing, self.commit_moves,
+                                   self.commit_rule)
 
 
 REFERENCE_PLANNERS = ("grid",)

@@ -23,6 +23,7 @@ HER_STRATEGIES = ("none", "near", "priority", "future")
 PROFILES = ("smoke", "default", "paper")
 POLICY_WEIGHTS = ("online", "target")
 UPDATE_PRECISIONS = ("float32", "bfloat16")
+COMMIT_RULES = ("vote", "finish")  # TrainConfig.commit_rule
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,13 @@ class TrainConfig:
     # "Commitment", 2026-12-25).
     commit_moves: int = 0
     commit_margin: float = 1.0
+    # Which switches commitment holds back (cranecli/learn/ensemble.py): "vote", the above (the default
+    # profile's); "finish", which holds a slew or trolley toward its goal's coordinate whatever the members
+    # say (the scan still releases it), lets the members stop a hoist as above, and keeps a hoist rising at
+    # or above the goal's height while the move the members turn to is predicted within the clearance over
+    # six moves (the load rises until its way is clear). In no profile (measured on fewer than three
+    # trainings of the default: docs/experiments.md, "Commitment", "Holding a slew or trolley to its goal").
+    commit_rule: str = "vote"
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
     # actor's speeds unless landing_explore). hybrid-td3 only. False where an old config is read; the profiles take True.
@@ -367,6 +375,7 @@ RULES: dict[str, Range | tuple[str, ...]] = {
     "target_noise_clip": Range(0, 10), "epsilon_start": UNIT, "epsilon_end": UNIT,
     "epsilon_decay_episodes": Range(0, MAX_EPISODES), "grad_clip": POSITIVE, "eval_tasks": Range(0, 100_000),
     "policy_members": Range(1, 64), "commit_moves": Range(0, 1000), "commit_margin": Range(0, 100),
+    "commit_rule": COMMIT_RULES,
     "restart_below": UNIT, "restart_epochs": Range(0, MAX_EPISODES),
     "max_restarts": Range(0, 100), "landing": ANY, "landing_explore": ANY, "torch_threads": Range(1, 1024),
     "net.channels": SIZE, "net.kernels": SIZE, "net.strides": SIZE, "net.lstm_hidden": Range(1, 8192),
@@ -511,6 +520,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (cfg.commit_moves == 0 or cfg.algo == "hybrid-td3",
          "commit_moves above 0 (commitment of the ensemble's decision) is for hybrid-td3: its rule reads the "
          "members' twin critics"),
+        (cfg.commit_rule == "vote" or cfg.commit_moves > 0,
+         f"commit_rule={cfg.commit_rule} is a rule of commitment: it needs commit_moves above 0"),
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
         (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),

@@ -8,18 +8,21 @@ failures are their own or shared), and the last epochs' policies of one run
 (`TrainConfig.policy_members`, which `load_policy` reads from the run's policy.json).
 
 Commitment (`commit_moves` > 0, TrainConfig.commit_moves): a decision that would switch from the
-operation of the previous one switches only when every member's critic gains by it (its best value
-of the new operation above its best value of the held one) and the held move would not reach the
-goal's coordinate of its joint, when the held operation's move, at its best proposal's speed and as
-executed (landing cuts it at the goal's coordinate), would not bring its joint closer to that
-coordinate, or when the held operation, kept at that speed for the next `commit_moves` moves, comes
-within the safety distance plus `commit_margin` of what the current scan sees (the lidar shield's
-geometry, world/safety.py). Otherwise it keeps the operation, at that proposal's speed. A switch the
-members disagree on is one the critic does not need to steer; one member always agrees with its own
-greedy choice, so with a single policy commitment changes nothing. Holding a move away from the goal
-(or past it) is what ran lifts out of time: the scan clear ahead, the members never all agreeing to
-leave. A joint left one move short of its goal's coordinate is one the members come back to later;
-finishing it first makes fewer switches at the same success (docs/experiments.md, "Commitment").
+operation of the previous one keeps that operation, at its best proposal's speed, while its move (as
+executed: landing cuts it at the goal's coordinate) brings its joint closer to the goal's coordinate of
+that joint and the held operation, kept at that speed for the next `commit_moves` moves, stays beyond
+the safety distance plus `commit_margin` of what the current scan sees (the lidar shield's geometry,
+world/safety.py), unless the members' vote lets it go: with `commit_rule` "vote" (the default
+profile's), a switch every member's critic gains by (its best value of the new operation above its best
+value of the held one) is made unless the held move reaches the goal's coordinate of its joint; with
+"finish" the vote decides only for the hoist, a slew or trolley held being finished whatever the
+members say, and a hoist rising at or above the goal's height is kept while the move the members turn to
+is predicted within that clearance over the next RISE_MOVES moves (the load rises until its way is
+clear; the rise itself clear and below the hoist's top). A switch the members disagree on is one the
+critic does not need to steer; a joint left short of its goal's coordinate is one the members come back
+to later (a return). Holding a move away from the goal for no reason (or past it) is what ran lifts out
+of time: the scan clear ahead, the members never all agreeing to leave (docs/experiments.md,
+"Commitment").
 """
 
 from __future__ import annotations
@@ -32,21 +35,27 @@ import torch
 
 from ..world.actions import command
 from ..world.safety import LidarShield
-from .config import TrainConfig
+from .config import COMMIT_RULES, TrainConfig
 from .policy import LearnedPlanner, load_agent
 
 RULES = ("mean", "min")
+HOIST = 2  # the hoist's operation and joint index
+# How far ahead a rise held to clear the way looks along the move the members turn to: 12 m of trolley or
+# hoist at full speed, 18 degrees of slew (three times the commitment's own look-ahead).
+RISE_MOVES = 6
 
 
 class EnsemblePlanner(LearnedPlanner):
     def __init__(self, runs: list[str | Path], rule: str, shield_margin: float | None = None,
                  meta: dict[str, Any] | None = None, device: str = "cpu", landing: bool | None = None,
-                 commit_moves: int = 0, commit_margin: float = 1.0):
+                 commit_moves: int = 0, commit_margin: float = 1.0, commit_rule: str = "vote"):
         """`runs`: the members' policy folders; `meta`: the policy metadata the planner reports (default:
         the first member's, with the member list and the rule added to its config); `commit_moves` and
-        `commit_margin`: commitment (module docstring; 0 moves: none)."""
+        `commit_margin`, `commit_rule`: commitment (module docstring; 0 moves: none)."""
         if rule not in RULES:
             raise ValueError(f"rule {rule!r} is not one of {', '.join(RULES)}")
+        if commit_rule not in COMMIT_RULES:
+            raise ValueError(f"commit_rule {commit_rule!r} is not one of {', '.join(COMMIT_RULES)}")
         if commit_moves < 0 or commit_margin < 0:
             raise ValueError(f"commitment needs moves >= 0 and a margin >= 0, got {commit_moves} and {commit_margin}")
         if len(runs) < 2:
@@ -64,12 +73,13 @@ class EnsemblePlanner(LearnedPlanner):
         config = {**meta["config"], "ensemble": [str(r) for r in runs], "ensemble_rule": rule,
                   "shield_margin": shield_margin}
         # a commitment asked for against the policy's own is part of the evaluation's identity
-        for key, value in (("commit_moves", int(commit_moves)), ("commit_margin", float(commit_margin))):
+        for key, value in (("commit_moves", int(commit_moves)), ("commit_margin", float(commit_margin)),
+                           ("commit_rule", commit_rule)):
             if value != config.get(key, TrainConfig.__dataclass_fields__[key].default):
                 config[key] = value
         super().__init__(agents[0], {**meta, "config": config}, shield, landing)
         self.name = f"{agents[0].name}+ensemble{len(agents)}-{rule}" + ("+shield" if shield else "")
-        self.commit_moves = int(commit_moves)
+        self.commit_moves, self.commit_rule = int(commit_moves), commit_rule
         # Behind a lidar shield that asks more clearance, a held move (which skips the shield) keeps the shield's.
         margin = commit_margin if shield_margin is None else max(commit_margin, shield_margin)
         self._commit = LidarShield(agents[0].cfg.env, margin) if self.commit_moves else None
@@ -77,12 +87,19 @@ class EnsemblePlanner(LearnedPlanner):
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
         decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
                     "each member's proposals")
-        if self.commit_moves:
+        if self.commit_moves and commit_rule == "vote":
             decision += (", the previous decision's operation kept unless every member gains by the switch "
                          "and the held move does not reach the goal's coordinate, the held move as executed does "
                          "not bring its joint closer to the goal's coordinate, or "
                          f"the scan predicts it within {self._commit.required:g} m of an obstacle over the next "
                          f"{self.commit_moves} moves")
+        elif self.commit_moves:
+            decision += (", the previous decision's operation kept while its move as executed brings its joint "
+                         "closer to the goal's coordinate (a hoist's unless every member gains by the switch and "
+                         "the move does not reach the goal's height) and the scan predicts it beyond "
+                         f"{self._commit.required:g} m of every obstacle over the next {self.commit_moves} moves, "
+                         "and a hoist rising at or above the goal's height kept while the switch's move is "
+                         f"predicted within that over {RISE_MOVES} moves")
         self.decision = decision  # the getter adds the landing
 
     def reset(self, env: Any, obs: dict) -> None:
@@ -149,15 +166,34 @@ class EnsemblePlanner(LearnedPlanner):
         # coordinate (but not below the speed floor, which can pass a goal closer than that). A move passing
         # the goal by exactly as much as it is short is no closer (the 1e-9 keeps rounding from calling it so).
         move = self.executed(actions[keep], achieved[-1], goal)
+        finish = self.commit_rule == "finish"
         if abs(left - command(self.action_mode, move, self._env).delta[op]) >= abs(left) - 1e-9:
-            return None
+            # Away from the goal's coordinate only "finish" holds a hoist, rising, and only while it clears the way.
+            rising = finish and op == HOIST and full > 0
+            return self._rise_held(lidar, achieved, actions, keep, greedy, full) if rising else None
         # A joint this move reaches the goal's coordinate of (landing stops it there; without landing it may
         # pass by up to half a move) is finished before the switch, whatever the members say: left one move
-        # short, the members come back to it later (a return).
+        # short, the members come back to it later (a return). "finish" holds a slew or trolley approaching
+        # its goal's coordinate to the end, and lets the vote decide only for the hoist.
         finishes = full * left > 0 and abs(left) <= abs(full) + 1e-9
         best = values[:, : 3 * m].reshape(m, m, 3).max(axis=1)  # tier 0: (members, operations)
-        if not finishes and np.all(best[:, new] > best[:, op]):
+        voted = not finishes and np.all(best[:, new] > best[:, op])
+        if voted and (not finish or op == HOIST):
             return None
         clear = self._commit.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
                                              self.commit_moves)
         return keep if clear >= self._commit.required else None
+
+    def _rise_held(self, lidar, achieved, actions, keep: int, greedy: int, rise: float) -> int | None:
+        """The rising hoist `keep` (a move of `rise` m), at or above the goal's height, where the move the members
+        turn to (`greedy`) is predicted within the required clearance of what the scan sees over the next
+        RISE_MOVES moves, the rise itself clear over `commit_moves` and below the hoist's top: the load keeps
+        rising until its way is clear."""
+        if achieved[-1][HOIST] + rise > self._env.crane.hoist_range[1] + 1e-9:
+            return None
+        scan = self.scan(lidar)
+        held = self._commit.clearance_ahead(scan, achieved[-1], self.action_mode, actions[keep], self.commit_moves)
+        if held < self._commit.required:
+            return None
+        ahead = self._commit.clearance_ahead(scan, achieved[-1], self.action_mode, actions[greedy], RISE_MOVES)
+        return keep if ahead < self._commit.required else None

@@ -210,13 +210,15 @@ class LearnedPlanner:
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float | None = None,
-                landing: bool | None = None, commit_moves: int | None = None) -> LearnedPlanner:
+                landing: bool | None = None, commit_moves: int | None = None,
+                commit_rule: str | None = None) -> LearnedPlanner:
     """The Planner of a run folder (or of a folder holding policy.safetensors + policy.json).
 
     `shield_margin` (metres beyond the safety distance) puts the lidar shield in front of it. A
     policy.json that names `members` (a run trained with policy_members > 1) gives their ensemble;
-    `commit_moves` sets its commitment against the run's own (TrainConfig.commit_moves; None: as
-    trained), and is refused (CraneError, one sentence) for a policy of one member.
+    `commit_moves` and `commit_rule` set its commitment against the run's own (TrainConfig.commit_moves,
+    commit_rule; None: as trained), and are refused (CraneError, one sentence) for a policy of one member,
+    a rule for a run without commitment.
     """
     torch.set_grad_enabled(True)
     run_dir = Path(run_dir)
@@ -228,6 +230,14 @@ def load_policy(run_dir: str | Path, device: str = "cpu", shield_margin: float |
             raise CraneError(f"--commit-moves is for runs trained with policy_members above 1, and the policy at "
                              f"{run_dir} is one policy")
         cfg = replace(cfg, commit_moves=commit_moves)
+    if commit_rule is not None:
+        if "members" not in meta:
+            raise CraneError(f"--commit-rule is for runs trained with policy_members above 1, and the policy at "
+                             f"{run_dir} is one policy")
+        if cfg.commit_moves == 0:
+            raise CraneError(f"--commit-rule is a rule of commitment, and the policy at {run_dir} commits to no "
+                             "move: give --commit-moves too")
+        cfg = replace(cfg, commit_rule=commit_rule)
     if "members" in meta:  # the newest member is the run's own policy file: each member loads once
         return _member_ensemble(run_dir, meta, cfg, shield_margin, device, landing)
     agent, meta = load_agent(run_dir, device, (meta, cfg))
@@ -248,6 +258,7 @@ def _member_ensemble(run_dir: Path, meta: dict[str, Any], cfg: TrainConfig, shie
                               "folders under its members/")
     try:
         return EnsemblePlanner([run_dir / m for m in members], "min", shield_margin, meta=meta, device=device,
-                               landing=landing, commit_moves=cfg.commit_moves, commit_margin=cfg.commit_margin)
+                               landing=landing, commit_moves=cfg.commit_moves, commit_margin=cfg.commit_margin,
+                               commit_rule=cfg.commit_rule)
     except ValueError as e:
         raise PolicyFileError(f"policy at {run_dir} has members that do not form one ensemble: {e}") from None
