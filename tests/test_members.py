@@ -216,6 +216,38 @@ def _committed(member_run, moves=3, landing=None, rule="vote"):
                            commit_moves=moves, commit_margin=1.0, landing=landing, commit_rule=rule)
 
 
+def _held_trolley_judged_as_executed(member_run, planner, trolley, held=(0.3, 0.9, 1.0, 1.5)):
+    """A held trolley move (2 m out, landing cutting it at the goal's coordinate, but not below the speed
+    floor's 0.4 m) that does not bring the trolley closer to the goal's coordinate: it switches, whether the
+    goal lies behind, level, or within half the floor's move (the move passes it by as much as it is short,
+    or more); held toward the goals `held` ahead. The members value the trolley `trolley`, the slew 2."""
+    assert planner.landing
+    _stub_values(planner, trolley=trolley, slew=[2.0, 2.0, 2.0])
+    for goal_ahead in held:  # landed there, or 0.1 m past at the floor
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == TROLLEY
+    for goal_ahead in (-4.0, 0.0, 0.1, 0.2):
+        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
+    # without landing the whole 2 m move is judged: at or within half of it the goal is passed by as much
+    unlanded = _committed(member_run, landing=False, rule=planner.commit_rule)
+    _stub_values(unlanded, trolley=trolley, slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
+    for goal_ahead in (0.9, 1.0):
+        assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
+    # the same, the held trolley moving in (away from the wall): held toward a goal further in, not out
+    _stub_values(planner, trolley=trolley, slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-6.0)[0] == TROLLEY
+    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=6.0)[0] == SLEW
+    # no commitment, or the episode's first decision: the greedy rule's switch
+    plain = _committed(member_run, moves=0)
+    _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(plain, gap=12.0)[0] == SLEW
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY
+    planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
+    planner.reset(None, None)
+    assert planner.decide(None, None, None, None)[0] == SLEW
+
+
 def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_run):
     planner = _committed(member_run)
     # the worst member values the slew 2, the trolley 1: the greedy rule switches; member 1 loses by it
@@ -233,35 +265,7 @@ def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_r
     _stub_values(shielded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
     assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
-    # a held trolley move (2 m out, landing cutting it at the goal's coordinate, but not below the speed
-    # floor's 0.4 m) that does not bring the trolley closer to the goal's coordinate: it switches, whether
-    # the goal lies behind, level, or within half the floor's move (the move passes it by as much as it is
-    # short, or more)
-    assert planner.landing
-    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    for goal_ahead in (0.3, 0.9, 1.0, 1.5):  # landed there, or 0.1 m past at the floor
-        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == TROLLEY
-    for goal_ahead in (-4.0, 0.0, 0.1, 0.2):
-        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
-    # without landing the whole 2 m move is judged: at or within half of it the goal is passed by as much
-    unlanded = _committed(member_run, landing=False)
-    _stub_values(unlanded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
-    for goal_ahead in (0.9, 1.0):
-        assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
-    # the same, the held trolley moving in (away from the wall): held toward a goal further in, not out
-    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
-    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-6.0)[0] == TROLLEY
-    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=6.0)[0] == SLEW
-    # no commitment, or the episode's first decision: the greedy rule's switch
-    plain = _committed(member_run, moves=0)
-    _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(plain, gap=12.0)[0] == SLEW
-    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY
-    planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
-    planner.reset(None, None)
-    assert planner.decide(None, None, None, None)[0] == SLEW
+    _held_trolley_judged_as_executed(member_run, planner, [1.0, 3.0, 1.0])
 
 
 def test_commitment_finishes_a_joint_one_move_from_its_goal_whatever_the_members_say(member_run):
@@ -313,34 +317,7 @@ def test_finish_holds_a_trolley_toward_its_goal_whatever_the_members_say(member_
     _stub_values(shielded, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
     assert _decide_after_trolley(shielded, gap=14.0)[0] == TROLLEY  # 14 - 6 m ahead: clear of 6.5 m
     assert _decide_after_trolley(shielded, gap=10.0)[0] == SLEW  # 10 - 6 m: clear of 1.5 m, not of 6.5 m
-    # a held trolley move (2 m out, landing cutting it at the goal's coordinate, but not below the speed
-    # floor's 0.4 m) that does not bring the trolley closer to the goal's coordinate: it switches, whether
-    # the goal lies behind, level, or within half the floor's move (the move passes it by as much as it is
-    # short, or more)
-    assert planner.landing
-    for goal_ahead in (0.3, 0.9, 1.0, 1.5, 2.5):  # landed there, or 0.1 m past at the floor
-        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == TROLLEY
-    for goal_ahead in (-4.0, 0.0, 0.1, 0.2):
-        assert _decide_after_trolley(planner, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
-    # without landing the whole 2 m move is judged: at or within half of it the goal is passed by as much
-    unlanded = _committed(member_run, landing=False, rule="finish")
-    _stub_values(unlanded, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=1.5)[0] == TROLLEY  # 0.5 m past: closer
-    for goal_ahead in (0.9, 1.0):
-        assert _decide_after_trolley(unlanded, gap=12.0, goal_ahead=goal_ahead)[0] == SLEW
-    # the same, the held trolley moving in (away from the wall): held toward a goal further in, not out
-    _stub_values(planner, trolley=[1.0, 1.5, 1.0], slew=[2.0, 2.0, 2.0], trolley_speed=-1.0)
-    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=-6.0)[0] == TROLLEY
-    assert _decide_after_trolley(planner, gap=12.0, goal_ahead=6.0)[0] == SLEW
-    # no commitment, or the episode's first decision: the greedy rule's switch
-    plain = _committed(member_run, moves=0)
-    _stub_values(plain, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(plain, gap=12.0)[0] == SLEW
-    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
-    assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY
-    planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
-    planner.reset(None, None)
-    assert planner.decide(None, None, None, None)[0] == SLEW
+    _held_trolley_judged_as_executed(member_run, planner, [1.0, 1.5, 1.0], held=(0.3, 0.9, 1.0, 1.5, 2.5))
 
 
 def test_both_rules_let_the_members_stop_a_hoist_unless_it_finishes(member_run):
