@@ -199,7 +199,7 @@ def _decide_after(planner, op, gap, ahead, height=2.0):
     `height` m up, the goal's coordinate of joint `op` `ahead` further (m; the goal's other coordinates
     the load's)."""
     lidar, joints = _wall_lidar(planner, gap, height=height)
-    planner._op = op  # the previous decision's operation
+    planner._op, planner._visits = op, []  # the previous decision's operation; no position held before
     goal = joints.copy()
     goal[op] += ahead
     return planner.decide(lidar, None, joints[None], goal)
@@ -245,7 +245,8 @@ def _held_trolley_judged_as_executed(member_run, planner, trolley, held=(0.3, 0.
     assert _decide_after_trolley(planner, gap=12.0)[0] == TROLLEY
     planner.history.reset = lambda obs: None  # a new episode: reset forgets the held operation
     planner.reset(None, None)
-    assert planner.decide(None, None, None, None)[0] == SLEW
+    lidar, joints = _wall_lidar(planner, 12.0)
+    assert planner.decide(lidar, None, joints[None], joints + np.array([0.0, 20.0, 0.0]))[0] == SLEW
 
 
 def test_commitment_keeps_the_operation_the_members_disagree_on_leaving(member_run):
@@ -356,6 +357,66 @@ def test_finish_keeps_a_rise_above_the_goal_until_the_way_ahead_is_clear(member_
         assert _decide_after(other, HOIST, 5.0, -2.0)[0] == TROLLEY
 
 
+def test_finish_looks_ahead_only_to_the_goal(member_run):
+    planner = _committed(member_run, rule="finish")
+    lidar, joints = _wall_lidar(planner, 10.0)
+    # rising 2 m above the goal's height; every member gains by the trolley toward the wall 10 m ahead: its
+    # six moves of 2 m would come within 1.5 m of the wall, but a goal 4 m out ends them 6 m clear: the switch
+    _stub(planner, {HOIST: [1.0, 1.0, 1.0], TROLLEY: [3.0, 3.0, 3.0]})
+    for trolley_goal, op in ((4.0, TROLLEY), (8.0, TROLLEY), (9.0, HOIST), (0.0, HOIST)):
+        planner._op, planner._visits = HOIST, []
+        goal = joints + np.array([0.0, trolley_goal, -2.0])
+        assert planner.decide(lidar, None, joints[None], goal)[0] == op, trolley_goal
+    # a trolley held toward a goal 2.5 m out, 5 m short of the wall: its three 2 m moves would come within
+    # 1.5 m, the goal stops it 2.5 m clear: held whatever the members say; the vote rule looks past the goal
+    _stub_values(planner, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(planner, gap=5.0, goal_ahead=2.5)[0] == TROLLEY
+    assert _decide_after_trolley(planner, gap=5.0, goal_ahead=4.0)[0] == SLEW  # 1 m clear at the goal
+    vote = _committed(member_run)
+    _stub_values(vote, trolley=[1.0, 3.0, 1.0], slew=[2.0, 2.0, 2.0])
+    assert _decide_after_trolley(vote, gap=5.0, goal_ahead=2.5)[0] == SLEW
+
+
+def test_finish_leaves_a_loop_by_another_operation_toward_the_goal(member_run):
+    planner = _committed(member_run, rule="finish")
+    lidar, joints = _wall_lidar(planner, 12.0)
+    goal = joints + np.array([0.0, 6.0, 4.0])  # the trolley's goal 6 m out, the hoist's 4 m up
+    _stub(planner, {HOIST: [3.0, 3.0, 3.0], TROLLEY: [2.0, 2.0, 2.0], SLEW: [1.0, 1.0, 1.0]})
+    above = joints + np.array([0.0, 0.0, 2.0])
+
+    def decide(visits, at=joints, goal=goal, lidar=lidar):
+        planner._op, planner._visits = None, [(np.array(j, dtype=np.float64), op) for j, op in visits]
+        return planner.decide(lidar, None, at[None], goal)[0]
+
+    # the members' hoist, where the load was two decisions ago and rose from: the trolley toward its goal,
+    # and the decision is remembered as the trolley's
+    assert decide([(joints, HOIST), (above, HOIST)]) == TROLLEY
+    assert planner._visits[-1][1] == TROLLEY and np.array_equal(planner._visits[-1][0], joints)
+    # within a quarter of each max step (0.5 m of hoist) is the same place; 0.6 m off is not
+    assert decide([(joints + np.array([0.0, 0.0, 0.45]), HOIST), (above, HOIST)]) == TROLLEY
+    assert decide([(joints + np.array([0.0, 0.0, 0.6]), HOIST), (above, HOIST)]) == HOIST
+    # the previous decision's own position, another operation taken there, or nothing before: the hoist
+    assert decide([(above, HOIST), (joints, HOIST)]) == HOIST
+    assert decide([(joints, SLEW), (above, HOIST)]) == HOIST
+    assert decide([]) == HOIST
+    # no other way toward the goal (the trolley's goal behind it, the slew's where it is), or the trolley's
+    # way within 1.5 m of the wall: the hoist
+    assert decide([(joints, HOIST), (above, HOIST)], goal=joints + np.array([0.0, -6.0, 4.0])) == HOIST
+    near, at = _wall_lidar(planner, 4.0)
+    assert decide([(at, HOIST), (above, HOIST)], at=at, goal=at + np.array([0.0, 6.0, 4.0]), lidar=near) == HOIST
+    # the trolley taken there too: the slew toward a goal 0.2 rad round
+    slewed = joints + np.array([0.2, 6.0, 4.0])
+    assert decide([(joints, HOIST), (joints, TROLLEY), (above, HOIST)], goal=slewed) == SLEW
+    # the vote rule, or a new episode, remembers no position
+    vote = _committed(member_run)
+    _stub(vote, {HOIST: [3.0, 3.0, 3.0], TROLLEY: [2.0, 2.0, 2.0], SLEW: [1.0, 1.0, 1.0]})
+    vote._op, vote._visits = None, [(joints, HOIST), (above, HOIST)]
+    assert vote.decide(lidar, None, joints[None], goal)[0] == HOIST
+    planner.history.reset = lambda obs: None
+    planner.reset(None, None)
+    assert planner._visits == []
+
+
 def test_finish_holds_a_slew_toward_its_goal(member_run):
     planner = _committed(member_run, rule="finish")
     # every member gains by leaving the slew for the trolley; the slew starts mid-range (1 rad, both
@@ -373,7 +434,7 @@ def test_finish_holds_a_slew_toward_its_goal(member_run):
               proposals=None if slew_proposals is None else {SLEW: slew_proposals})
         for share, op in cases:
             ahead = share * move
-            planner._op = SLEW
+            planner._op, planner._visits = SLEW, []
             goal = joints + np.array([ahead, 0.0, 0.0])
             assert planner.decide(lidar, None, joints[None], goal)[0] == op, (move, ahead)
 

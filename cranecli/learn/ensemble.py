@@ -30,6 +30,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import math
+
 import numpy as np
 import torch
 
@@ -43,6 +45,9 @@ HOIST = 2  # the hoist's operation and joint index
 # How far ahead a rise held to clear the way looks along the move the members turn to: 12 m of trolley or
 # hoist at full speed, 18 degrees of slew (three times the commitment's own look-ahead).
 RISE_MOVES = 6
+# A position the load held before, within this share of each joint's max step (0.5 m of trolley or hoist,
+# 0.75 degrees of slew): a return to it is a loop ("finish"'s revisit rule).
+REVISIT_TOLERANCE = 0.25
 
 
 class EnsemblePlanner(LearnedPlanner):
@@ -84,6 +89,7 @@ class EnsemblePlanner(LearnedPlanner):
         margin = commit_margin if shield_margin is None else max(commit_margin, shield_margin)
         self._commit = LidarShield(agents[0].cfg.env, margin) if self.commit_moves else None
         self._op: int | None = None  # the operation of the previous decision in this episode
+        self._visits: list[tuple[np.ndarray, int]] = []  # where this episode's decisions were made, and the operation each took
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
         decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
                     "each member's proposals")
@@ -99,12 +105,16 @@ class EnsemblePlanner(LearnedPlanner):
                          "the move does not reach the goal's height) and the scan predicts it beyond "
                          f"{self._commit.required:g} m of every obstacle over the next {self.commit_moves} moves, "
                          "and a hoist rising at or above the goal's height kept while the switch's move is "
-                         f"predicted within that over {RISE_MOVES} moves")
+                         f"predicted within that over {RISE_MOVES} moves (a move toward the goal looked at up to "
+                         "the goal's coordinate); at a position held before, an operation taken there gives way "
+                         "to the best proposal of another that brings its joint closer to the goal's coordinate "
+                         "and is predicted clear")
         self.decision = decision  # the getter adds the landing
 
     def reset(self, env: Any, obs: dict) -> None:
         super().reset(env, obs)
         self._op = None
+        self._visits = []
 
     @torch.inference_mode()
     def member_values(self, lidar, state, achieved, goal):
@@ -150,8 +160,52 @@ class EnsemblePlanner(LearnedPlanner):
             pick = self.shielded_pick(lidar, achieved, actions, scores, tiers)
         else:
             pick = greedy
+        if self._commit is not None and self.commit_rule == "finish":
+            pick = self._unlooped(lidar, achieved, goal, actions, scores, tiers, pick)
+            self._visits.append((np.array(achieved[-1], dtype=np.float64), int(actions[pick][0])))
         self._op = actions[pick][0]
         return actions[pick]
+
+    def _unlooped(self, lidar, achieved, goal, actions, scores, tiers, pick: int) -> int:
+        """`pick`, unless the load is back at a position it held two or more decisions ago (within
+        REVISIT_TOLERANCE of each joint's max step) and `pick`'s operation is one taken there: then the
+        best-scoring tier-0 proposal of another operation whose move, as executed, brings its joint closer to
+        the goal's coordinate and is predicted clear over `commit_moves` (up to that coordinate). A planner
+        whose members prefer one move here and its reverse one move on (the critic's values in a loop) runs
+        out of time in place; it leaves the loop by the best way toward the goal it has not tried here.
+        None such: `pick`."""
+        here = np.asarray(achieved[-1], dtype=np.float64)
+        tol = REVISIT_TOLERANCE * np.asarray(self._env.crane.max_step)
+        taken = {op for pos, op in self._visits[:-1] if np.all(np.abs(pos - here) <= tol)}
+        if int(actions[pick][0]) not in taken:
+            return pick
+        scan = self.scan(lidar)
+        for i in np.argsort(-np.where(tiers == 0, scores, -np.inf), kind="stable"):
+            k = int(actions[i][0])
+            if tiers[i] != 0 or k in taken:
+                continue
+            left = goal[k] - here[k]
+            if abs(left - command(self.action_mode, self.executed(actions[i], here, goal), self._env).delta[k]) \
+                    >= abs(left) - 1e-9:
+                continue
+            if self._clear_to_goal(scan, here, goal, actions[i], self.commit_moves):
+                return int(i)
+        return pick
+
+    def _clear_to_goal(self, scan, joints, goal, action, moves: int) -> bool:
+        """Whether `action` repeated for `moves` moves is predicted beyond the required clearance, a move toward
+        its joint's goal coordinate looked at only until it gets there (landing stops it at that coordinate:
+        what lies past it is not on its way; an obstacle beyond the goal is no reason to hold or to leave)."""
+        k = int(action[0])
+        full = command(self.action_mode, action, self._env).delta[k]
+        left = goal[k] - joints[k]
+        if self.landing and full * left > 0 and abs(left) < moves * abs(full):
+            # the same line, from here to the goal's coordinate: n equal moves that end there
+            moves = max(1, math.ceil(abs(left) / abs(full) - 1e-9))
+            speeds = np.array(action[1], dtype=np.float64)
+            speeds[k] = left / (moves * self._env.crane.max_step[k])
+            action = (k, speeds)
+        return self._commit.clearance_ahead(scan, joints, self.action_mode, action, moves) >= self._commit.required
 
     def _held(self, lidar, achieved, goal, actions, values, scores, greedy: int) -> int | None:
         """The tier-0 action keeping the previous operation where commitment holds it, else None."""
@@ -170,7 +224,7 @@ class EnsemblePlanner(LearnedPlanner):
         if abs(left - command(self.action_mode, move, self._env).delta[op]) >= abs(left) - 1e-9:
             # Away from the goal's coordinate only "finish" holds a hoist, rising, and only while it clears the way.
             rising = finish and op == HOIST and full > 0
-            return self._rise_held(lidar, achieved, actions, keep, greedy, full) if rising else None
+            return self._rise_held(lidar, achieved, goal, actions, keep, greedy, full) if rising else None
         # A joint this move reaches the goal's coordinate of (landing stops it there; without landing it may
         # pass by up to half a move) is finished before the switch, whatever the members say: left one move
         # short, the members come back to it later (a return). "finish" holds a slew or trolley approaching
@@ -180,20 +234,24 @@ class EnsemblePlanner(LearnedPlanner):
         voted = not finishes and np.all(best[:, new] > best[:, op])
         if voted and (not finish or op == HOIST):
             return None
+        if finish:
+            return keep if self._clear_to_goal(self.scan(lidar), achieved[-1], goal, actions[keep],
+                                               self.commit_moves) else None
         clear = self._commit.clearance_ahead(self.scan(lidar), achieved[-1], self.action_mode, actions[keep],
                                              self.commit_moves)
         return keep if clear >= self._commit.required else None
 
-    def _rise_held(self, lidar, achieved, actions, keep: int, greedy: int, rise: float) -> int | None:
+    def _rise_held(self, lidar, achieved, goal, actions, keep: int, greedy: int, rise: float) -> int | None:
         """The rising hoist `keep` (a move of `rise` m), at or above the goal's height, where the move the members
         turn to (`greedy`) is predicted within the required clearance of what the scan sees over the next
-        RISE_MOVES moves, the rise itself clear over `commit_moves` and below the hoist's top: the load keeps
-        rising until its way is clear."""
+        RISE_MOVES moves (up to the goal's coordinate of its joint), the rise itself clear over `commit_moves`
+        and below the hoist's top: the load keeps rising until its way is clear. (Looked at past the goal's
+        coordinate, an obstacle beyond the goal kept the load rising and lowering back to the goal's height in a
+        loop.)"""
         if achieved[-1][HOIST] + rise > self._env.crane.hoist_range[1] + 1e-9:
             return None
         scan = self.scan(lidar)
         held = self._commit.clearance_ahead(scan, achieved[-1], self.action_mode, actions[keep], self.commit_moves)
         if held < self._commit.required:
             return None
-        ahead = self._commit.clearance_ahead(scan, achieved[-1], self.action_mode, actions[greedy], RISE_MOVES)
-        return keep if ahead < self._commit.required else None
+        return None if self._clear_to_goal(scan, achieved[-1], goal, actions[greedy], RISE_MOVES) else keep
