@@ -115,12 +115,15 @@ def test_the_default_hybrid_keeps_its_last_nine_epochs_and_nothing_else_does():
 
 
 def test_the_default_hybrid_commits_and_nothing_else_does():
-    assert (profile_config("default").commit_moves, profile_config("default").commit_margin) == (3, 1.0)
+    default = profile_config("default")
+    assert (default.commit_moves, default.commit_margin, default.commit_rule) == (3, 1.0, "finish")
     for algo in ("td3", "dueling-dqn"):
         cfg = profile_config("default", algo=algo)
-        assert cfg.commit_moves == 0
+        assert (cfg.commit_moves, cfg.commit_rule) == (0, "vote")
         validate(cfg)
-    assert {profile_config(p).commit_moves for p in ("smoke", "paper")} == {0}
+    others = {(profile_config(p).commit_moves, profile_config(p).commit_rule) for p in ("smoke", "paper")}
+    assert others == {(0, "vote")}
+    assert profile_config("default", commit_rule="vote").commit_rule == "vote"
     assert profile_config("default", commit_moves=0).commit_moves == 0
     assert apply_overrides(profile_config("default"), ["commit_moves=0"]).commit_moves == 0
     assert apply_overrides(profile_config("smoke"), ["commit_moves=2"]).commit_moves == 2
@@ -533,11 +536,12 @@ def test_eval_commit_rule_sets_the_rule_and_is_part_of_the_identity(member_run, 
     assert runner.invoke(app, args + ["--commit-moves", "3", "--commit-rule", "finish"]).exit_code == 0
 
 
-def test_commit_rule_is_refused_without_commitment_and_outside_its_rules():
+def test_commit_rule_is_a_rule_of_commitment_and_refused_outside_its_rules():
     cfg = profile_config("default")
-    assert cfg.commit_rule == "vote" and validate(apply_overrides(cfg, ["commit_rule=finish"])).commit_rule == "finish"
-    with pytest.raises(ValueError, match="commit_rule=finish is a rule of commitment"):
-        validate(apply_overrides(cfg, ["commit_rule=finish", "commit_moves=0"]))
+    assert validate(apply_overrides(cfg, ["commit_rule=vote"])).commit_rule == "vote"
+    # commitment turned off on the default: valid, and its rule then changes nothing
+    off = validate(apply_overrides(cfg, ["commit_moves=0"]))
+    assert (off.commit_moves, off.commit_rule) == (0, "finish")
     with pytest.raises(ValueError, match="commit_rule"):
         validate(apply_overrides(cfg, ["commit_rule=hold"]))
     with pytest.raises(ValueError, match="commit_rule 'hold' is not one of vote, finish"):

@@ -95,11 +95,13 @@ def eval_(
              "evaluation's identity (summary.json's policy.decision).",
         min=0, max=1000, show_default=False)] = None,
     commit_rule: Annotated[Optional[str], typer.Option(
-        help="Which switches the commitment of a --policy of several members holds back: `vote` (the default "
-             "profile's: the above) or `finish`: a slew or trolley approaching its goal's coordinate is held "
-             "whatever the members say (the scan still releases it), and a hoist rising at or above the goal's "
+        help="Which switches the commitment of a --policy of several members holds back: `vote` (the above) or "
+             "`finish` (the default profile's since 2026-12-25): a slew or trolley approaching its goal's "
+             "coordinate is held whatever the members say (the scan still releases it), a hoist rising at or above the goal's "
              "height is held while the move the members turn to is predicted within the clearance over six "
-             "moves. Default: as the policy was trained. Part of the evaluation's identity.",
+             "moves (a move toward the goal looked at only up to the goal's coordinate), and at a position the "
+             "load held before, an operation taken there gives way to another toward the goal that is "
+             "predicted clear. Default: as the policy was trained. Part of the evaluation's identity.",
         show_default=False)] = None,
     force: Annotated[bool, typer.Option(
         "--force", help="Replace an existing evaluation made from other inputs (another policy, "

@@ -125,18 +125,23 @@ class TrainConfig:
     # coordinate and, kept for the next commit_moves moves, stays commit_margin metres beyond
     # the safety distance clear of what the scan sees. At decision time only (evaluation; the epoch-end
     # validation scores each epoch's own policy); 0: off (where an old config is read), and with one
-    # member it changes nothing. The default profile's hybrid takes 3 (profile_config): on the eight
-    # trainings of the nine-member default, 4.11 switches per solved suite trial against 6.48, success
+    # member it changes nothing. The default profile's hybrid takes 3 (profile_config): with the rule "vote",
+    # on the eight trainings of the nine-member default, 4.11 switches per solved suite trial against 6.48, success
     # 91.9% against 91.5% (+0.4, [-0.7, +1.5] with the seeds drawn jointly; docs/experiments.md,
     # "Commitment", 2026-12-25).
     commit_moves: int = 0
     commit_margin: float = 1.0
-    # Which switches commitment holds back (cranecli/learn/ensemble.py): "vote", the above (the default
-    # profile's); "finish", which holds a slew or trolley toward its goal's coordinate whatever the members
-    # say (the scan still releases it), lets the members stop a hoist as above, and keeps a hoist rising at
-    # or above the goal's height while the move the members turn to is predicted within the clearance over
-    # six moves (the load rises until its way is clear). In no profile (measured on fewer than three
-    # trainings of the default: docs/experiments.md, "Commitment", "Holding a slew or trolley to its goal").
+    # Which switches commitment holds back (cranecli/learn/ensemble.py): "vote", the above; "finish" (the
+    # default profile's hybrid, profile_config), which holds a slew or trolley toward its goal's coordinate
+    # whatever the members say (the scan still releases it), lets the members stop a hoist as above, keeps a
+    # hoist rising at or above the goal's height while the move the members turn to is predicted within the
+    # clearance over six moves (the load rises until its way is clear; a move toward the goal looked at up
+    # to its goal coordinate), and at a position the load held before gives an operation taken there up for
+    # the best other way toward the goal that is predicted clear (a loop left). Without commitment
+    # (commit_moves 0) the rule changes nothing. On three fresh trainings of the default evaluated both ways:
+    # suite 92.7% against 90.5% for "vote" (+2.2, [+0.7, +3.7] with the seeds drawn jointly), 3.33 switches per
+    # solved suite trial against 4.09 (docs/experiments.md, "Commitment", "Looking only to the goal, and
+    # leaving a loop", 2026-12-25).
     commit_rule: str = "vote"
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
@@ -229,6 +234,7 @@ def profile_config(profile: str, **overrides: Any) -> TrainConfig:
     default_hybrid = profile == "default" and hybrid
     derived = {"landing": hybrid, "policy_members": 9 if default_hybrid else 1,
                "commit_moves": 3 if default_hybrid else 0,
+               "commit_rule": "finish" if default_hybrid else "vote",
                "restart_below": 0.5 if default_hybrid else 0.0,
                "update_precision": default_precision(profile, cfg.algo)}
     cfg = replace(cfg, **{k: v for k, v in derived.items() if overrides.get(k) is None})
@@ -520,8 +526,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         (cfg.commit_moves == 0 or cfg.algo == "hybrid-td3",
          "commit_moves above 0 (commitment of the ensemble's decision) is for hybrid-td3: its rule reads the "
          "members' twin critics"),
-        (cfg.commit_rule == "vote" or cfg.commit_moves > 0,
-         f"commit_rule={cfg.commit_rule} is a rule of commitment: it needs commit_moves above 0"),
         (not cfg.landing or cfg.algo == "hybrid-td3",
          "landing (moves toward the goal cut at its coordinate) is for hybrid-td3: it did not help td3"),
         (not cfg.landing_explore or cfg.landing, "landing_explore (landing while exploring) needs landing"),

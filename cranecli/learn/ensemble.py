@@ -12,13 +12,15 @@ operation of the previous one keeps that operation, at its best proposal's speed
 executed: landing cuts it at the goal's coordinate) brings its joint closer to the goal's coordinate of
 that joint and the held operation, kept at that speed for the next `commit_moves` moves, stays beyond
 the safety distance plus `commit_margin` of what the current scan sees (the lidar shield's geometry,
-world/safety.py), unless the members' vote lets it go: with `commit_rule` "vote" (the default
-profile's), a switch every member's critic gains by (its best value of the new operation above its best
-value of the held one) is made unless the held move reaches the goal's coordinate of its joint; with
-"finish" the vote decides only for the hoist, a slew or trolley held being finished whatever the
-members say, and a hoist rising at or above the goal's height is kept while the move the members turn to
+world/safety.py), unless the members' vote lets it go: with `commit_rule` "vote", a switch every
+member's critic gains by (its best value of the new operation above its best value of the held one) is
+made unless the held move reaches the goal's coordinate of its joint; with "finish" (the default
+profile's) the vote decides only for the hoist, a slew or trolley held being finished whatever the
+members say, a hoist rising at or above the goal's height is kept while the move the members turn to
 is predicted within that clearance over the next RISE_MOVES moves (the load rises until its way is
-clear; the rise itself clear and below the hoist's top). A switch the members disagree on is one the
+clear; the rise itself clear and below the hoist's top), a move toward the goal is looked at only up to
+the goal's coordinate, and at a position the load held before an operation taken there gives way to
+another toward the goal (a loop left). A switch the members disagree on is one the
 critic does not need to steer; a joint left short of its goal's coordinate is one the members come back
 to later (a return). Holding a move away from the goal for no reason (or past it) is what ran lifts out
 of time: the scan clear ahead, the members never all agreeing to leave (docs/experiments.md,
@@ -27,10 +29,9 @@ of time: the scan clear ahead, the members never all agreeing to leave (docs/exp
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
-
-import math
 
 import numpy as np
 import torch
@@ -89,7 +90,8 @@ class EnsemblePlanner(LearnedPlanner):
         margin = commit_margin if shield_margin is None else max(commit_margin, shield_margin)
         self._commit = LidarShield(agents[0].cfg.env, margin) if self.commit_moves else None
         self._op: int | None = None  # the operation of the previous decision in this episode
-        self._visits: list[tuple[np.ndarray, int]] = []  # where this episode's decisions were made, and the operation each took
+        # where this episode's decisions were made, and the operation each took ("finish"'s loop rule)
+        self._visits: list[tuple[np.ndarray, int]] = []
         # Recorded with every evaluation (summary.json's policy.decision): not the first member's rule.
         decision = (f"the best {rule} over {len(agents)} members' greedy values ({agents[0].decision}) of "
                     "each member's proposals")
@@ -245,9 +247,9 @@ class EnsemblePlanner(LearnedPlanner):
         """The rising hoist `keep` (a move of `rise` m), at or above the goal's height, where the move the members
         turn to (`greedy`) is predicted within the required clearance of what the scan sees over the next
         RISE_MOVES moves (up to the goal's coordinate of its joint), the rise itself clear over `commit_moves`
-        and below the hoist's top: the load keeps rising until its way is clear. (Looked at past the goal's
-        coordinate, an obstacle beyond the goal kept the load rising and lowering back to the goal's height in a
-        loop.)"""
+        and below the hoist's top: the load keeps rising until its way is clear. What lies past the goal's
+        coordinate is not on that move's way: an obstacle beyond the goal would keep the load rising, and the
+        next decision lower it back to the goal's height, in a loop."""
         if achieved[-1][HOIST] + rise > self._env.crane.hoist_range[1] + 1e-9:
             return None
         scan = self.scan(lidar)
