@@ -97,8 +97,9 @@ def eval_(
     commit_rule: Annotated[Optional[str], typer.Option(
         help="Which switches the commitment of a --policy of several members holds back: `vote` (the above) or "
              "`finish` (the default profile's since 2026-12-25): a slew or trolley approaching its goal's "
-             "coordinate is held whatever the members say (the scan still releases it), a hoist rising at or above the goal's "
-             "height is held while the move the members turn to is predicted within the clearance over six "
+             "coordinate is held whatever the members say (the scan still releases it), a hoist rising at or "
+             "above the goal's height is held while the move the members turn to is predicted within the "
+             "clearance over six "
              "moves (a move toward the goal looked at only up to the goal's coordinate), and at a position the "
              "load held before, an operation taken there gives way to another toward the goal that is "
              "predicted clear. Default: as the policy was trained. Part of the evaluation's identity.",

@@ -125,10 +125,10 @@ class TrainConfig:
     # coordinate and, kept for the next commit_moves moves, stays commit_margin metres beyond
     # the safety distance clear of what the scan sees. At decision time only (evaluation; the epoch-end
     # validation scores each epoch's own policy); 0: off (where an old config is read), and with one
-    # member it changes nothing. The default profile's hybrid takes 3 (profile_config): with the rule "vote",
-    # on the eight trainings of the nine-member default, 4.11 switches per solved suite trial against 6.48, success
-    # 91.9% against 91.5% (+0.4, [-0.7, +1.5] with the seeds drawn jointly; docs/experiments.md,
-    # "Commitment", 2026-12-25).
+    # member it changes nothing. The default profile's hybrid takes 3 (profile_config): with the rule
+    # "vote", on the eight trainings of the nine-member default, 4.11 switches per solved suite trial
+    # against 6.48, success 91.9% against 91.5% (+0.4, [-0.7, +1.5] with the seeds drawn jointly;
+    # docs/experiments.md, "Commitment", 2026-12-25).
     commit_moves: int = 0
     commit_margin: float = 1.0
     # Which switches commitment holds back (cranecli/learn/ensemble.py): "vote", the above; "finish" (the
@@ -138,10 +138,10 @@ class TrainConfig:
     # clearance over six moves (the load rises until its way is clear; a move toward the goal looked at up
     # to its goal coordinate), and at a position the load held before gives an operation taken there up for
     # the best other way toward the goal that is predicted clear (a loop left). Without commitment
-    # (commit_moves 0) the rule changes nothing. On three fresh trainings of the default evaluated both ways:
-    # suite 92.7% against 90.5% for "vote" (+2.2, [+0.7, +3.7] with the seeds drawn jointly), 3.33 switches per
-    # solved suite trial against 4.09 (docs/experiments.md, "Commitment", "Looking only to the goal, and
-    # leaving a loop", 2026-12-25).
+    # (commit_moves 0) the rule changes nothing. On four fresh trainings of the default evaluated both ways:
+    # suite 93.2% against 90.7% for "vote" (+2.5, [+1.1, +4.0] with the seeds drawn jointly, every seed
+    # higher), 3.31 switches per solved suite trial against 4.04 (docs/experiments.md, "Commitment", "Looking
+    # only to the goal, and leaving a loop", 2026-12-25).
     commit_rule: str = "vote"
     # The greedy decision's move toward the goal cut to end at the goal's coordinate of its joint
     # (world/actions.py land): at decision time (validation and evaluation; exploration keeps the
