@@ -186,13 +186,21 @@ class EnsemblePlanner(LearnedPlanner):
             k = int(actions[i][0])
             if tiers[i] != 0 or k in taken:
                 continue
-            left = goal[k] - here[k]
-            if abs(left - command(self.action_mode, self.executed(actions[i], here, goal), self._env).delta[k]) \
-                    >= abs(left) - 1e-9:
+            if not self._approaches(actions[i], here, goal):
                 continue
             if self._clear_to_goal(scan, here, goal, actions[i], self.commit_moves):
                 return int(i)
         return pick
+
+    def _approaches(self, action, joints, goal) -> bool:
+        """Whether `action`'s move brings its joint closer to the goal's coordinate of that joint, judged as act()
+        executes it: with landing, a move toward the goal is cut at the goal's coordinate (but not below the speed
+        floor, which can pass a goal closer than that). A move passing the goal by exactly as much as it is short
+        is no closer (the 1e-9 keeps rounding from calling it so)."""
+        k = int(action[0])
+        left = goal[k] - joints[k]
+        move = command(self.action_mode, self.executed(action, joints, goal), self._env).delta[k]
+        return abs(left - move) < abs(left) - 1e-9
 
     def _clear_to_goal(self, scan, joints, goal, action, moves: int) -> bool:
         """Whether `action` repeated for `moves` moves is predicted beyond the required clearance, a move toward
@@ -218,12 +226,8 @@ class EnsemblePlanner(LearnedPlanner):
         keep = 3 * int(np.argmax(scores[: 3 * m].reshape(m, 3)[:, op])) + op
         left = goal[op] - achieved[-1][op]  # to the goal's coordinate of the held joint
         full = command(self.action_mode, actions[keep], self._env).delta[op]
-        # The move is judged as act() executes it: with landing, a move toward the goal is cut at the goal's
-        # coordinate (but not below the speed floor, which can pass a goal closer than that). A move passing
-        # the goal by exactly as much as it is short is no closer (the 1e-9 keeps rounding from calling it so).
-        move = self.executed(actions[keep], achieved[-1], goal)
         finish = self.commit_rule == "finish"
-        if abs(left - command(self.action_mode, move, self._env).delta[op]) >= abs(left) - 1e-9:
+        if not self._approaches(actions[keep], achieved[-1], goal):
             # Away from the goal's coordinate only "finish" holds a hoist, rising, and only while it clears the way.
             rising = finish and op == HOIST and full > 0
             return self._rise_held(lidar, achieved, goal, actions, keep, greedy, full) if rising else None
